@@ -2,17 +2,54 @@
 
 float64 is not switched on here: entry points (CLI, tests, benchmarks) call
 `lugre_jax.runtime.configure()`, or set `jax.config.update("jax_enable_x64", True)`.
+
+The public names below are imported on first use (PEP 562), so `import lugre_jax` and the
+CLI's start-up import neither JAX nor diffrax until they are needed; this lets the CLI set
+`EQX_ON_ERROR` before equinox is imported (see `compiled.py`).
 """
 
-from .params import PARAM_NAMES as PARAM_NAMES
-from .params import ParameterError as ParameterError
-from .params import Params as Params
-from .simulate import SimulationResult as SimulationResult
-from .simulate import run_member as run_member
-from .simulate import simulate as simulate
-from .solve import SolverSettings as SolverSettings
-from .status import Status as Status
-from .steady import SteadyState as SteadyState
-from .steady import steady_state as steady_state
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
+
+_PUBLIC = {
+    "PARAM_NAMES": "params",
+    "ParameterError": "params",
+    "Params": "params",
+    "SimulationResult": "member",
+    "run_member": "member",
+    "simulate": "member",  # the module is not `simulate.py`: importing it would shadow this
+    "SolverSettings": "settings",
+    "Status": "status",
+    "SteadyState": "steady",
+    "steady_state": "steady",
+}
+
+__all__ = [  # noqa: RUF022 - grouped as in _PUBLIC
+    "PARAM_NAMES", "ParameterError", "Params", "SimulationResult", "run_member", "simulate",
+    "SolverSettings", "Status", "SteadyState", "steady_state",
+]  # fmt: skip
+assert sorted(__all__) == sorted(_PUBLIC)
+
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        value = getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'lugre_jax' has no attribute '{name}'")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))
+
+
+if TYPE_CHECKING:
+    from .member import SimulationResult, run_member, simulate
+    from .params import PARAM_NAMES, ParameterError, Params
+    from .settings import SolverSettings
+    from .status import Status
+    from .steady import SteadyState, steady_state

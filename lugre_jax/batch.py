@@ -8,9 +8,9 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from .member import run_member
 from .params import ALL_NAMES, Params, check_name
-from .simulate import run_member
-from .solve import SolverSettings
+from .settings import SolverSettings
 
 
 def stack(members: Mapping[str, np.ndarray], base: Params | None = None) -> Params:

@@ -5,13 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .params import ParameterError
-
 EXIT_USAGE = 2
+# Commands whose solves run with equinox's runtime checks turned into NaN (each member
+# reports its own status instead), which also lets their traces be exported and loaded
+# by the next process (`compiled.py`). Equinox reads EQX_ON_ERROR once, at import.
+_NAN_ON_ERROR = {"simulate", "sweep", "bench"}
 
 
 class UsageError(Exception):
@@ -32,9 +35,8 @@ def _json_safe(value):
 
 
 def cmd_simulate(args) -> int:
-    from . import plots
     from .friction import passivity_warning
-    from .simulate import simulate
+    from .member import simulate
 
     params = _params_from_sets(args.set)
     if args.friction == "lugre" and (warning := passivity_warning(params)):
@@ -50,6 +52,8 @@ def cmd_simulate(args) -> int:
     if args.out:
         _write_trajectory_csv(result.trajectory, Path(args.out))
     if args.plot:
+        from . import plots
+
         plots.trajectory(result.trajectory, args.plot, title="lugre-jax simulate")
     if args.json:
         print(json.dumps({k: _json_safe(v) for k, v in result.metrics.items()}))
@@ -148,14 +152,24 @@ def cmd_compare(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import run_bench
+    from . import bench
 
+    if args.render:
+        try:
+            bench.render(args.out, args.readme)
+        except FileNotFoundError as exc:
+            raise UsageError(f"nothing to render: {exc}") from None
+        print(f"wrote {args.out}/bench.md and plots" + (f", {args.readme}" if args.readme else ""))
+        return 0
+    if args.readme is not None and not Path(args.readme).is_file():
+        raise UsageError(f"{args.readme}: no such file")  # before the long run, not after
     try:
         import casadi  # noqa: F401
     except ImportError:
         raise UsageError("bench needs the CVODES peer: pip install -e '.[bench]'") from None
-    result = run_bench(args.out, quick=args.quick)
-    print(f"wrote {args.out}/bench.json, bench.md, work_precision.png ({len(result['rows'])} rows)")
+    sections = tuple(args.only) if args.only else None
+    result = bench.run_bench(args.out, quick=args.quick, readme=args.readme, sections=sections)
+    print(f"wrote {args.out}/bench.json, bench.md and plots ({len(result['rows'])} solver rows)")
     return 0
 
 
@@ -297,6 +311,12 @@ def build_parser() -> argparse.ArgumentParser:
     be = sub.add_parser("bench", help="the project against its peers, same members, one run")
     be.add_argument("--quick", action="store_true", help="a smoke test: few members, 1 repeat")
     be.add_argument("--out", default="results/bench", metavar="DIR")
+    be.add_argument("--readme", metavar="FILE", help="regenerate FILE's bench table "
+                    "(between <!-- bench:begin --> and <!-- bench:end -->)")  # fmt: skip
+    be.add_argument("--only", action="append", choices=["solvers", "scaling", "startup"],
+                    help="run only this section (repeatable)")  # fmt: skip
+    be.add_argument("--render", action="store_true",
+                    help="no run: rewrite bench.md, plots (and --readme) from DIR/bench.json")
     be.set_defaults(func=cmd_bench)
 
     rep = sub.add_parser("reproduce", help="reproduce the paper's figures and tables")
@@ -307,6 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _usage_errors() -> tuple[type[BaseException], ...]:
     """Errors reported as one line with exit code 2 (imported only when one is raised)."""
+    from .params import ParameterError
     from .sweep.dask_executor import SchedulerError
     from .sweep.store import StoreError
 
@@ -322,6 +343,8 @@ def _interrupted():
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        if args.command in _NAN_ON_ERROR and "equinox" not in sys.modules:
+            os.environ.setdefault("EQX_ON_ERROR", "nan")
         from .runtime import configure
 
         configure()

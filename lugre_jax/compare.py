@@ -7,8 +7,8 @@ from pathlib import Path
 import pandas as pd
 
 from . import friction, plots
+from .member import simulate
 from .params import Params
-from .simulate import simulate
 from .steady import steady_state
 
 

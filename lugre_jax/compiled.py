@@ -1,13 +1,14 @@
-"""Compile a batch solve once per machine: traced functions exported to disk.
+"""Compile once per machine: traced solves exported to disk with `jax.export`.
 
-A fresh worker process spends ~5 s tracing the vmapped diffrax solve before XLA even
-starts (the persistent compilation cache only saves the XLA part). The traced function is
-therefore serialized with `jax.export` next to that cache; another process deserializes it
-(milliseconds) and gets the XLA executable from the persistent cache: measured 0.7 s to the
-first result instead of 5 s. The key covers everything the trace depends on: the solver
-settings, the batch shape, the sensitivity request, the JAX version and this package's
-source. Where export is not possible (callbacks from equinox's runtime checks, which
-`EQX_ON_ERROR=nan` turns off), the plain `jit` path is used.
+A fresh process spends seconds tracing diffrax before XLA even starts (the persistent
+compilation cache only saves the XLA part): ~5 s for a batch solve, ~10 s for the one-member
+simulation of `lugre-jax simulate`. The traced function is therefore serialized next to
+that cache; another process deserializes it (milliseconds) and gets the XLA executable
+from the persistent cache, without importing diffrax at all. The key covers everything
+the trace depends on: the function's name and arguments (solver settings, batch shape,
+sensitivity request), the JAX version and this package's source. Where export is not
+possible (callbacks from equinox's runtime checks, which `EQX_ON_ERROR=nan` turns off;
+equinox reads it once, at import), the plain `jit` path is used.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -40,19 +43,41 @@ def _export_dir() -> Path | None:
     return Path(env or default_cache_dir()) / "exported"
 
 
-def _batch_fn(settings, sensitivity):
-    from .sensitivity import run_member_with_jacobian
-    from .simulate import run_member
+def exportable() -> bool:
+    """Whether traces here can be exported: equinox was imported with EQX_ON_ERROR=nan."""
+    errors = sys.modules.get("equinox._config")
+    return getattr(errors, "EQX_ON_ERROR", None) == "nan" and _export_dir() is not None
 
-    def one(p):
-        if sensitivity is None:
-            return run_member(p, settings)
-        return run_member_with_jacobian(p, settings, *sensitivity)
 
-    def fn(columns: dict):
-        return jax.vmap(one)(Params(**columns))
+def exported(name: str, fn: Callable, example, key) -> Callable:
+    """`jit(fn)`, traced once per machine: loaded from the export cache when present.
 
-    return fn
+    `example`: a pytree of `jax.ShapeDtypeStruct` (the one call signature); `key`: a
+    hashable description of everything else the trace depends on.
+    """
+    if not exportable():
+        return jax.jit(fn)
+    digest = hashlib.sha256(
+        repr((name, key, jax.__version__, _source_digest())).encode()
+    ).hexdigest()[:32]
+    directory = _export_dir()
+    path = directory / f"{name}-{digest}.jaxexport"
+    try:
+        if path.exists():
+            exported_fn = jax.export.deserialize(bytearray(path.read_bytes()))
+        else:
+            exported_fn = jax.export.export(jax.jit(fn))(example)
+            directory.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+            tmp.write_bytes(exported_fn.serialize())
+            os.replace(tmp, path)
+    except Exception:  # noqa: BLE001 - any export problem: fall back to tracing here
+        return jax.jit(fn)
+    return exported_fn.call
+
+
+def _columns(shape) -> dict:
+    return {name: jax.ShapeDtypeStruct(shape, np.float64) for name in ALL_NAMES}
 
 
 @functools.cache
@@ -61,24 +86,28 @@ def batch_solver(settings, size: int, sensitivity=None):
 
     `sensitivity` is None or (metrics, wrt) for derivative columns.
     """
-    fn = _batch_fn(settings, sensitivity)
-    directory = _export_dir()
-    if directory is None or os.environ.get("EQX_ON_ERROR") != "nan":
-        return jax.jit(fn)
-    key = hashlib.sha256(
-        repr((settings, size, sensitivity, jax.__version__, _source_digest())).encode()
-    ).hexdigest()[:32]
-    path = directory / f"batch-{key}.jaxexport"
-    example = {name: jax.ShapeDtypeStruct((size,), np.float64) for name in ALL_NAMES}
-    try:
-        if path.exists():
-            exported = jax.export.deserialize(bytearray(path.read_bytes()))
-        else:
-            exported = jax.export.export(jax.jit(fn))(example)
-            directory.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-            tmp.write_bytes(exported.serialize())
-            os.replace(tmp, path)
-    except Exception:  # noqa: BLE001 - any export problem: fall back to tracing here
-        return jax.jit(fn)
-    return exported.call
+
+    def fn(columns: dict):
+        from .member import run_member
+        from .sensitivity import run_member_with_jacobian
+
+        def one(p):
+            if sensitivity is None:
+                return run_member(p, settings)
+            return run_member_with_jacobian(p, settings, *sensitivity)
+
+        return jax.vmap(one)(Params(**columns))
+
+    return exported("batch", fn, _columns((size,)), (settings, size, sensitivity))
+
+
+@functools.cache
+def member_simulator(settings):
+    """A function of {name: float64 scalar} → (metrics, sampled trajectory) for one member."""
+
+    def fn(columns: dict):
+        from .member import simulate_traced
+
+        return simulate_traced(Params(**columns), settings)
+
+    return exported("member", fn, _columns(()), settings)

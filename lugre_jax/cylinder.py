@@ -33,7 +33,8 @@ friction_force = friction.lugre_force
 
 def flow(p2, p: Params):
     """Q = C·√p2 [m³/s], eq. 7, as a regularized root."""
-    return p.C * p2 / jnp.power(p2 * p2 + p.p_reg * p.p_reg, 0.25)
+    # ^(1/4) as two square roots: measured cheaper than `power` (a log and an exp).
+    return p.C * p2 / jnp.sqrt(jnp.sqrt(p2 * p2 + p.p_reg * p.p_reg))
 
 
 def volume(x, p: Params):

@@ -25,9 +25,9 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from .member import run_member
 from .params import ALL_NAMES, Params, suggest
-from .simulate import run_member
-from .solve import SolverSettings
+from .settings import SolverSettings
 from .steady import steady_velocity
 from .sweep.config import (
     ConfigError,
@@ -336,7 +336,7 @@ def run_design(config: DesignConfig, out_dir: str | Path) -> dict[str, Any]:
 
 def _plots(config: DesignConfig, result: dict[str, Any], out: Path) -> None:
     from . import plots
-    from .simulate import simulate
+    from .member import simulate
 
     base = Params.from_mapping(config.base)
     fitted = base.replace(**result["fitted"])

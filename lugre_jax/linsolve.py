@@ -1,4 +1,4 @@
-"""A linear solver for the 4×4 Newton systems of the implicit stages.
+"""Linear solvers for the 4×4 Newton systems of the implicit stages.
 
 lineax's LU calls LAPACK through `lu_factor`/`lu_solve`; under `vmap` on CPU that is one
 small LAPACK call per member and per solve, which dominated the cost of a step (measured:
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import equinox as eqx
 import jax.numpy as jnp
 import lineax as lx
 from lineax._solver.misc import (
@@ -65,3 +66,100 @@ class SmallInverse(lx.AbstractLinearSolver):
 
     def assume_full_rank(self):
         return True
+
+
+# The Newton matrix of the cylinder, M = I − h·γ·J, keeps the zeros of the Jacobian J of
+# `cylinder.rates` for every friction model (tested in tests/test_linsolve.py): ẋ depends
+# on v only, v̇ not on x, ż on (v, z) only and ṗ2 not on z. Indices (row, column):
+_ZEROS = ((0, 2), (0, 3), (1, 0), (2, 0), (2, 3), (3, 2))
+_ENTRIES = ((0, 0), (0, 1), (1, 1), (1, 2), (1, 3), (2, 1), (2, 2), (3, 0), (3, 1), (3, 3))
+
+
+def _factor(e):
+    """Eliminate x, z and p2 into v: with D = M[(x, z, p2)] lower triangular, the Schur
+    complement onto v is a scalar. Only M's diagonal entries for z and p2 (≥ 1 for the
+    cylinder: J_zz, J_pp ≤ 0) and that scalar are divided by, so no pivoting is needed."""
+    i00, i22, i33 = 1 / e[0, 0], 1 / e[2, 2], 1 / e[3, 3]
+    w0 = e[0, 1] * i00
+    w2 = e[2, 1] * i22
+    w3 = (e[3, 1] - e[3, 0] * w0) * i33
+    inv_schur = 1 / (e[1, 1] - e[1, 2] * w2 - e[1, 3] * w3)
+    return i00, i22, i33, w0, w2, w3, inv_schur
+
+
+def _factor_transposed(e):
+    """The same elimination for Mᵀ (D upper triangular): back substitution instead."""
+    i00, i22, i33 = 1 / e[0, 0], 1 / e[2, 2], 1 / e[3, 3]
+    w3 = e[1, 3] * i33
+    w2 = e[1, 2] * i22
+    w0 = -e[3, 0] * w3 * i00
+    inv_schur = 1 / (e[1, 1] - e[0, 1] * w0 - e[2, 1] * w2 - e[3, 1] * w3)
+    return i00, i22, i33, w0, w2, w3, inv_schur
+
+
+class CylinderSolve(lx.AbstractLinearSolver):
+    """Solves the cylinder's Newton systems by its sparsity: ~20 flops per solve and a
+    handful per factorization, against a dense 4×4 inverse (measured in
+    `benchmarks/profile_step.py`). Entries outside the pattern are ignored, which is exact
+    for the cylinder; for another matrix it would make the chord iteration slower, not
+    its fixed point wrong, since the residual is always evaluated exactly."""
+
+    def init(self, operator: lx.AbstractLinearOperator, options: dict[str, Any]):
+        del options
+        if operator.in_size() != 4 or operator.out_size() != 4:
+            raise ValueError("CylinderSolve is for the 4×4 Newton systems of the cylinder")
+        matrix = operator.as_matrix()
+        entries = {ij: matrix[ij] for ij in _ENTRIES}
+        return _Factored(entries, _factor(_Entries(entries)), False), pack_structures(operator)
+
+    def compute(self, state, vector, options):
+        del options
+        factored, packed = state
+        i00, i22, i33, w0, w2, w3, inv_schur = factored.factors
+        e = _Entries(factored.entries)
+        r = ravel_vector(vector, packed)
+        if not factored.transposed:
+            u0 = r[0] * i00
+            u2 = r[2] * i22
+            u3 = (r[3] - e[3, 0] * u0) * i33
+            d1 = (r[1] - e[1, 2] * u2 - e[1, 3] * u3) * inv_schur
+        else:
+            u3 = r[3] * i33
+            u2 = r[2] * i22
+            u0 = (r[0] - e[3, 0] * u3) * i00
+            d1 = (r[1] - e[0, 1] * u0 - e[2, 1] * u2 - e[3, 1] * u3) * inv_schur
+        solution = jnp.stack([u0 - w0 * d1, d1, u2 - w2 * d1, u3 - w3 * d1])
+        result = lx.RESULTS.where(
+            jnp.all(jnp.isfinite(solution)), lx.RESULTS.successful, lx.RESULTS.singular
+        )
+        return unravel_solution(solution, packed), result, {}
+
+    def transpose(self, state, options):
+        factored, packed = state
+        transposed = not factored.transposed
+        factor = _factor_transposed if transposed else _factor
+        entries = factored.entries
+        factored = _Factored(entries, factor(_Entries(entries)), transposed)
+        return (factored, transpose_packed_structures(packed)), {}
+
+    def conj(self, state, options):
+        return state, {}
+
+    def assume_full_rank(self):
+        return True
+
+
+class _Factored(eqx.Module):
+    entries: dict
+    factors: tuple
+    transposed: bool = eqx.field(static=True)
+
+
+class _Entries:
+    """M[i, j] over the stored entries; the structural zeros read as 0."""
+
+    def __init__(self, entries):
+        self.entries = entries
+
+    def __getitem__(self, ij):
+        return self.entries.get(ij, 0.0)

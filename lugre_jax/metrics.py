@@ -6,13 +6,18 @@ differentiate with the solve (gradients of `v_peak`, gate times, ...).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 
 from . import cylinder, friction
 from .params import Params
-from .solve import RawSolution, SolverSettings
+from .settings import SolverSettings
 from .status import Status
+
+if TYPE_CHECKING:  # not at run time: `solve` imports diffrax, which a loaded export skips
+    from .solve import RawSolution
 
 SETTLE_BAND = 0.02  # t_settle: the last time v leaves a ±2% band around v_plateau
 SETTLED_RTOL = 1e-4  # settled: v stays within 1e-4 relative of v(t1) over the last 10% of t1

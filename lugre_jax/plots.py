@@ -186,3 +186,21 @@ def work_precision(rows, path: str | Path) -> Path:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+def throughput(rows, path: str | Path) -> Path:
+    """End-to-end members/s against the number of members: the engine and CVODES."""
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    n = [r["members"] for r in rows]
+    ax.plot(n, [r["engine"]["members_per_s"] for r in rows], "o-",
+            label="lugre-jax sweep, 2 workers (start-up included)")  # fmt: skip
+    ax.plot(n, [r["cvodes_2_processes"]["members_per_s"] for r in rows], "s-",
+            label="CVODES rtol 1e-7, 2 processes (start-up included)")  # fmt: skip
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("members")
+    ax.set_ylabel("members/s")
+    ax.set_title("throughput against the number of members (same members, one run)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    return _save(fig, path)

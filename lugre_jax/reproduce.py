@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 
 from . import paper, plots
+from .member import simulate
 from .params import Params
-from .simulate import simulate
 from .steady import steady_state
 
 T1 = 4.5  # s: long enough to pass the last pair of gates (180 mm); ends at end of stroke

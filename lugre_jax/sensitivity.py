@@ -17,9 +17,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .member import run_member
 from .params import Params
-from .simulate import run_member
-from .solve import SolverSettings
+from .settings import SolverSettings
 
 
 def derivative_name(metric: str, param: str) -> str:

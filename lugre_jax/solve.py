@@ -9,15 +9,15 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
 from . import cylinder, friction
-from .linsolve import SmallInverse
+from .linsolve import CylinderSolve, SmallInverse
 from .params import Params
+from .settings import SolverSettings
 from .status import Status
 
 SOLVERS = {
@@ -25,63 +25,7 @@ SOLVERS = {
     "Kvaerno4": diffrax.Kvaerno4,
     "Kvaerno5": diffrax.Kvaerno5,
 }
-
-
-class SolverSettings(eqx.Module):
-    """How a member is integrated; hashable, so it is a static argument of `jit`.
-
-    - `t1`: end time [s]; `n_save`: uniform samples of the trajectory on [0, t1] for
-      output (0: none, as in sweeps). Metrics are computed from the solver's own steps.
-    - `rtol`, `atol`: tolerances on the scaled states (see `cylinder.state_scale`).
-    - `max_steps`: a member that needs more ends with status `max_steps`; under `vmap` it
-      bounds how long one stuck member holds up its batch.
-    - `stop_fraction`: the run ends with status `end_of_stroke` when the piston has used
-      this fraction of the available stroke V0/A2 (before the chamber volume reaches 0).
-    - `dt_max`: the largest step [s]. On the plateau the solver would otherwise take
-      steps of 0.3 s and more, which can carry the stage evaluations past the end of the
-      stroke (V ≤ 0) before the end-of-stroke event is seen.
-    - `gates`: (upper, lower) positions [m] of gate pairs; travel time between each pair.
-    """
-
-    t1: float = 2.0
-    solver: str = "Kvaerno5"
-    rtol: float = 1e-6
-    atol: float = 1e-6
-    max_steps: int = 20_000
-    n_save: int = 2001
-    stop_fraction: float = 0.95
-    dt_max: float = 0.05
-    gates: tuple[tuple[float, float], ...] = ((0.05, 0.11),)
-    adjoint: str = "recursive"  # "recursive" (reverse mode) or "forward" (jax.jacfwd)
-    linear_solver: str = "small"  # "small" (unrolled 4×4 inverse) or "lu" (lineax LU)
-    friction: str = "lugre"  # a name of `friction.MODELS`
-    # PI step-size control (Söderlind's 0.3/0.3, as diffrax suggests for stiff problems):
-    # measured on the four-parameter sweep at rtol 1e-6 against diffrax's default I-control
-    # (0/1): 1.2× the members/s and the worst plateau error 5e-6 instead of 1.4e-5.
-    pcoeff: float = 0.3
-    icoeff: float = 0.3
-
-    def __check_init__(self):
-        if self.solver not in SOLVERS:
-            raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got '{self.solver}'")
-        if not self.t1 > 0:
-            raise ValueError(f"t1 must be positive, got {self.t1}")
-        if not (0 < self.rtol < 1 and 0 < self.atol < 1):
-            raise ValueError(f"rtol and atol must lie in (0, 1), got {self.rtol}, {self.atol}")
-        if self.max_steps < 1 or self.n_save < 0 or self.n_save == 1:
-            raise ValueError("max_steps must be >= 1, and n_save 0 or >= 2")
-        if not self.dt_max > 0:
-            raise ValueError(f"dt_max must be positive, got {self.dt_max}")
-        if not 0 < self.stop_fraction < 1:
-            raise ValueError(f"stop_fraction must lie in (0, 1), got {self.stop_fraction}")
-        for upper, lower in self.gates:
-            if not 0 <= upper < lower:
-                raise ValueError(f"gate pair ({upper}, {lower}) must satisfy 0 <= upper < lower")
-        friction.get(self.friction)  # raises with the closest name for an unknown model
-        if self.linear_solver not in ("small", "lu"):
-            raise ValueError(f"linear_solver must be 'small' or 'lu', got '{self.linear_solver}'")
-        if self.adjoint not in ("recursive", "forward"):
-            raise ValueError(f"adjoint must be 'recursive' or 'forward', got '{self.adjoint}'")
+LINEAR_SOLVERS = {"cylinder": CylinderSolve, "small": SmallInverse, "lu": lx.LU}
 
 
 class RawSolution(NamedTuple):
@@ -104,8 +48,12 @@ def _end_of_stroke(t, y, args, **kwargs):
     return y[0] * cylinder.state_scale(params)[0] - limit
 
 
+def _stack_state(t, y, args):
+    return jnp.stack(y)
+
+
 def _make_solver(settings: SolverSettings):
-    linear_solver = SmallInverse() if settings.linear_solver == "small" else lx.LU()
+    linear_solver = LINEAR_SOLVERS[settings.linear_solver]()
     root_finder = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)(
         linear_solver=linear_solver
     )
@@ -130,7 +78,10 @@ def solve(params: Params, settings: SolverSettings) -> RawSolution:
     ts = jnp.linspace(0.0, settings.t1, settings.n_save)
     # Metrics come from the solver's own steps (dense where the transient is fast, and
     # cheap to store: one row per step); uniform samples only when a trajectory is wanted.
-    subs = [diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(steps=True)]
+    # The four states of a step are saved as one (4,) row: under `vmap` each saved leaf is
+    # a scatter into its buffer per step, and 2 scatters (t, row) instead of 5 measured
+    # 0.6× the cost of a step (`benchmarks/profile_step.py`).
+    subs = [diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(steps=True, fn=_stack_state)]
     if settings.n_save:
         subs.append(diffrax.SubSaveAt(ts=ts))
     adjoint = (
@@ -164,7 +115,8 @@ def solve(params: Params, settings: SolverSettings) -> RawSolution:
     y_end = tuple(y[0] for y in unscale(sol.ys[0]))
     # The steps, with the initial state (rest at t = 0) in front.
     step_ts = jnp.concatenate([jnp.zeros(1), sol.ts[1]])
-    step_ys = tuple(jnp.concatenate([jnp.zeros(1), y]) for y in unscale(sol.ys[1]))
+    rows = tuple(sol.ys[1][:, i] for i in range(4))
+    step_ys = tuple(jnp.concatenate([jnp.zeros(1), y]) for y in unscale(rows))
     step_ts, step_ys = _hold_after(step_ts, step_ys, t_end, y_end)
     if settings.n_save:
         _, ys = _hold_after(sol.ts[2], unscale(sol.ys[2]), t_end, y_end)

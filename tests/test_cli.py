@@ -82,3 +82,20 @@ def test_reproduce_writes_figures_and_tables(tmp_path, capsys):
     np.testing.assert_allclose(gates["paper"], means)
     # At the plateau, the gate time is the 60 mm over the plateau velocity.
     np.testing.assert_allclose(gates["model"], 60.0 / exact, rtol=2e-3)
+
+
+def test_public_names_survive_submodule_imports():
+    """`lugre_jax` resolves its names lazily (PEP 562); importing every submodule must not
+    shadow a public function by a module of the same name."""
+    import importlib
+    import pkgutil
+
+    import lugre_jax as lj
+
+    for info in pkgutil.walk_packages(lj.__path__, "lugre_jax."):
+        if not info.name.endswith("dask_executor"):  # distributed: slow, and not a name
+            importlib.import_module(info.name)
+    for name in lj.__all__:
+        value = getattr(lj, name)
+        assert not isinstance(value, type(lj)), name
+    assert callable(lj.simulate) and callable(lj.steady_state)

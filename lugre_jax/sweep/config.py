@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..params import ALL_NAMES, ParameterError, Params, suggest
-from ..solve import SOLVERS, SolverSettings
+from ..settings import SOLVER_NAMES, SolverSettings
 
 METHODS = ("grid", "random", "lhs", "sobol", "table")
 SCALES = ("linear", "log")
@@ -214,7 +214,7 @@ def _simulation(path, table: dict) -> SolverSettings:
         if key in table:
             kw[key] = _number(path, f"simulation.{key}", table[key], integer=True)
     if "solver" in table:
-        kw["solver"] = _choice(path, "simulation.solver", table["solver"], tuple(SOLVERS))
+        kw["solver"] = _choice(path, "simulation.solver", table["solver"], SOLVER_NAMES)
     if "friction" in table:
         from ..friction import MODELS
 
@@ -233,10 +233,13 @@ def _simulation(path, table: dict) -> SolverSettings:
     # Sweep defaults, chosen by `benchmarks/` on the four-parameter ranges: Kvaerno3 at
     # rtol = atol = 1e-6 is the cheapest variant whose worst v(t1) error against a tight
     # reference stays below 1e-5 (Kvaerno5 costs 1.8×). No uniform samples: metrics come
-    # from the solver's steps. The first pass bounds a stuck member's cost.
+    # from the solver's steps. The first pass bounds a stuck member's cost; its budget of
+    # 2048 steps (the four-parameter members need at most ~1500 at t1 = 2 s) measured 1.1×
+    # the members/s of 4096, since every metric reduces over the (max_steps + 1) saved
+    # steps; members that need more are retried with `retry_max_steps`.
     kw.setdefault("solver", "Kvaerno3")
     kw.setdefault("n_save", 0)
-    kw.setdefault("max_steps", 4096)
+    kw.setdefault("max_steps", 2048)
     try:
         return SolverSettings(**kw)
     except ValueError as exc:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
-import os
 import re
 import signal
 import uuid
@@ -19,7 +18,7 @@ from typing import Any
 from distributed import Client, KilledWorker, LocalCluster, WorkerPlugin, as_completed
 from distributed.core import rpc
 
-from .executors import WORKER_XLA_FLAGS
+from .executors import worker_environment
 
 _TCP = re.compile(r"tcp://(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\[\]]+):(?P<port>\d{1,5})")
 _LOCAL = re.compile(r"local:(?P<workers>\d+)")
@@ -106,8 +105,8 @@ class DaskExecutor:
     - `cache_dir`: the workers' compilation cache (see `runtime.configure`; a path on the
       worker's machine).
 
-    Workers of `local:N` run XLA on one thread (`WORKER_XLA_FLAGS`), as `ProcessPool` does;
-    workers started by someone else keep their own `XLA_FLAGS`.
+    Workers of `local:N` get `worker_environment()` (one XLA thread, equinox's checks as
+    NaN), as `ProcessPool`'s do; workers started by someone else keep their own.
 
     **Raises:** `SchedulerError` for a malformed address, a scheduler that cannot be reached
     (or that has no worker) within `connect_timeout`, or a local cluster that fails to start.
@@ -124,7 +123,8 @@ class DaskExecutor:
         self._closed = False
         self._last_description: dict[str, Any] = {"kind": "dask", "scheduler": scheduler}
         if kind == "local":
-            self.xla_flags = (os.environ.get("XLA_FLAGS", "") + " " + WORKER_XLA_FLAGS).strip()
+            env = worker_environment()  # one XLA thread, EQX_ON_ERROR=nan (see there)
+            self.xla_flags = env["XLA_FLAGS"]
             try:
                 self.cluster = LocalCluster(
                     n_workers=target,
@@ -132,7 +132,7 @@ class DaskExecutor:
                     processes=True,
                     host="127.0.0.1",
                     dashboard_address="127.0.0.1:0",
-                    env={"XLA_FLAGS": self.xla_flags},
+                    env=env,
                 )
             except Exception as exc:
                 raise SchedulerError(

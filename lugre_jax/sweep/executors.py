@@ -7,6 +7,7 @@ by worker processes, each taking whole chunks.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import signal
@@ -48,14 +49,37 @@ class InProcess:
 WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
+def worker_environment() -> dict[str, str]:
+    """What a worker process needs in its environment before anything is imported there:
+    one XLA thread, and equinox's runtime checks as NaN, so that a failure inside a
+    member's solve becomes NaN and its status instead of an exception that takes the chunk
+    down, and so that `compiled.py` can export the traced solve. Equinox reads EQX_ON_ERROR
+    once, at import, and a spawned child imports it while unpickling its first function,
+    before any initializer runs: hence the environment, not the initializer."""
+    return {
+        "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " " + WORKER_XLA_FLAGS).strip(),
+        "EQX_ON_ERROR": os.environ.get("EQX_ON_ERROR", "nan"),
+    }
+
+
+@contextlib.contextmanager
+def _environment(values: dict[str, str]):
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
 def _init_worker(cache_dir: str | None) -> None:
     # The parent handles Ctrl-C and terminates the pool; workers must not die half-way
     # through writing a result back.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + WORKER_XLA_FLAGS).strip()
-    # A failure inside a member's solve becomes NaN (and its status), not an exception that
-    # takes the chunk down; it also lets `compiled.py` export the traced solve.
-    os.environ.setdefault("EQX_ON_ERROR", "nan")
     from ..runtime import configure
 
     configure(cache_dir)
@@ -67,7 +91,8 @@ class ProcessPool:
     def __init__(self, workers: int, cache_dir: str | None = None):
         self.workers = workers
         context = multiprocessing.get_context("spawn")
-        self._pool = context.Pool(workers, initializer=_init_worker, initargs=(cache_dir,))
+        with _environment(worker_environment()):  # inherited by the spawned children
+            self._pool = context.Pool(workers, initializer=_init_worker, initargs=(cache_dir,))
 
     def map_unordered(self, fn, tasks):
         yield from self._pool.imap_unordered(fn, tasks)

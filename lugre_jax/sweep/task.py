@@ -9,7 +9,7 @@ import numpy as np
 
 from ..batch import stack
 from ..params import Params
-from ..solve import SolverSettings
+from ..settings import SolverSettings
 from ..status import Status
 
 

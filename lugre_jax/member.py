@@ -4,24 +4,26 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import metrics as metrics_mod
 from .params import Params
-from .solve import SolverSettings, solve
+from .settings import SolverSettings
 from .status import labels
 
 
 def run_member(params: Params, settings: SolverSettings) -> dict[str, jax.Array]:
     """Metrics of one member as JAX arrays: the pure function batches `vmap` and AD use."""
+    from .solve import solve  # here, not above: a loaded export needs no diffrax
+
     return metrics_mod.compute(solve(params, settings), params, settings)
 
 
-@eqx.filter_jit
-def _simulate_jit(params: Params, settings: SolverSettings):
+def simulate_traced(params: Params, settings: SolverSettings):
+    """(metrics, sampled trajectory) of one member, as JAX arrays."""
+    from .solve import solve
+
     raw = solve(params, settings)
     return metrics_mod.compute(raw, params, settings), metrics_mod.trajectory(raw, params, settings)
 
@@ -58,10 +60,11 @@ def simulate(params: Params | None = None, t1: float = 2.0, **settings: Any) -> 
     """
     params = Params() if params is None else params
     solver_settings = SolverSettings(t1=float(t1), **settings)
-    # Leaves as float64 arrays, so new values reuse the compiled function (filter_jit
-    # would treat Python floats as static and recompile for each).
-    params = jax.tree.map(lambda x: jnp.asarray(x, dtype=float), params)
-    metric_values, traj = _simulate_jit(params, solver_settings)
+    # One compiled function per settings, whatever the values (exported: `compiled.py`).
+    from .compiled import member_simulator
+
+    columns = {k: np.asarray(v, dtype=np.float64) for k, v in params.as_dict().items()}
+    metric_values, traj = member_simulator(solver_settings)(columns)
     ordered = {k: metric_values[k] for k in metrics_mod.metric_names(solver_settings)}
     ordered.update(status=metric_values["status"], num_steps=metric_values["num_steps"])
     # Samples after an early end (end of stroke) only repeat the last state: drop them.

@@ -1,0 +1,149 @@
+"""Solver rows: the engine and its variants against every peer, on the same members.
+
+All in this process (one core), except CVODES on 2 processes. Accuracy is v(t1) against
+CVODES at rtol = atol = 1e-11 (the tight reference) and against the exact steady state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+
+from .members import T1, four_param_members, median_time, sweep_config
+
+SENSITIVITY = (("v_plateau", "v_peak"), ("m", "C", "E", "sigma0"))
+
+
+def engine(members, settings, chunk_size, order, sensitivity=None):
+    """The sweep engine's solve path in this process: cost-ordered, padded chunks.
+
+    Returns a function of no arguments → (v_plateau, lockstep factor).
+    """
+    import pandas as pd
+
+    from ..batch import stack
+    from ..compiled import batch_solver
+    from ..params import Params
+    from ..sweep.chunks import plan
+
+    n = len(next(iter(members.values())))
+    table = pd.DataFrame(members)
+    table.insert(0, "member", np.arange(n))
+    chunks = plan(table, Params(), chunk_size, order=order)
+    solver = batch_solver(settings, chunk_size, sensitivity)
+
+    def run():
+        v, steps, lock = np.empty(n), np.empty(n), 0.0
+        for c in chunks:
+            k = len(c.members)
+            values = {a: np.concatenate([x, np.repeat(x[-1:], chunk_size - k)])
+                      for a, x in c.values.items()}  # fmt: skip
+            out = solver(stack(values).as_dict())
+            v[c.members] = np.asarray(out["v_plateau"])[:k]
+            steps[c.members] = np.asarray(out["num_steps"])[:k]
+            lock += float(np.max(np.asarray(out["num_steps"]))) * chunk_size
+        return v, lock / steps.sum()
+
+    return run
+
+
+def solver_rows(quick: bool) -> tuple[list[dict], dict]:
+    """(rows, sensitivity cost) for `quick` (32 members, 1 repeat) or the full 1024."""
+    import jax
+    from jax import lax
+
+    from ..batch import run_batch, stack
+    from ..member import run_member
+    from ..params import Params
+    from ..peers import cvodes
+    from ..reference import solve_reference
+    from ..steady import steady_state
+
+    n = 32 if quick else 1024
+    n_scipy = 2 if quick else 32
+    repeats = 1 if quick else 3
+    chunk = 16 if quick else 256
+    members = four_param_members(n)
+    params = stack(members)
+    reference = cvodes.solve_members(members, t1=T1, rtol=1e-11, atol=1e-11)["v_end"]
+    exact = np.asarray(jax.vmap(lambda p: steady_state(p).v)(params))
+    rows = []
+
+    def record(name, group, count, seconds, v, **extra):
+        idx = slice(0, count)
+        err = np.abs(np.asarray(v) / reference[idx] - 1)
+        row = {"name": name, "group": group, "members": count, "seconds": seconds,
+               "members_per_s": count / seconds,
+               "err_vs_reference_max": float(np.max(err)),
+               "err_vs_steady_max": float(np.max(np.abs(np.asarray(v) / exact[idx] - 1))),
+               **extra}  # fmt: skip
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+
+    default = sweep_config(n).simulation  # Kvaerno3, rtol = atol = 1e-6, n_save = 0, ...
+    variants = [("Kvaerno3", 1e-6)] if quick else [
+        (s, tol) for s in ("Kvaerno3", "Kvaerno4", "Kvaerno5") for tol in (1e-5, 1e-6, 1e-7)
+    ]  # fmt: skip
+    for solver, tol in variants:
+        settings = dataclasses.replace(default, solver=solver, rtol=tol, atol=tol)
+        seconds, (v, lock) = median_time(engine(members, settings, chunk, "cost"), repeats)
+        record(f"lugre-jax engine {solver} rtol={tol:g}", solver, n, seconds, v,
+               lockstep=lock, chunk=chunk)  # fmt: skip
+    seconds, (v, lock) = median_time(engine(members, default, chunk, "none"), repeats)
+    record("lugre-jax engine Kvaerno3 rtol=1e-6, no ordering", "ordering off", n, seconds, v,
+           lockstep=lock, chunk=chunk)  # fmt: skip
+    for linear in ("small",) if quick else ("small", "lu"):
+        settings = dataclasses.replace(default, linear_solver=linear)
+        seconds, (v, lock) = median_time(engine(members, settings, chunk, "cost"), repeats)
+        record(f"lugre-jax engine Kvaerno3 rtol=1e-6, linear solver '{linear}'",
+               "linear solver", n, seconds, v, lockstep=lock, chunk=chunk)  # fmt: skip
+
+    # The sensitivity sweep's solve (plain metrics + d/d(m, C, E, sigma0) of v_plateau and
+    # v_peak by forward mode) against the plain one, same members and chunks.
+    plain, _ = median_time(engine(members, default, chunk, "cost"), repeats)
+    sens, _ = median_time(engine(members, default, chunk, "cost", SENSITIVITY), repeats)
+    sensitivity = {"members": n, "plain_s": plain, "sensitivity_s": sens, "ratio": sens / plain,
+                   "metrics": SENSITIVITY[0], "wrt": SENSITIVITY[1]}  # fmt: skip
+    print(json.dumps({"sensitivity": sensitivity}), flush=True)
+
+    # diffrax as it comes: Kvaerno5, lineax LU, I-control (which needs more steps than the
+    # sweep's first-pass budget for some members).
+    naive = dataclasses.replace(default, solver="Kvaerno5", linear_solver="lu", pcoeff=0.0,
+                                icoeff=1.0, max_steps=8192)  # fmt: skip
+    seconds, out = median_time(lambda: jax.block_until_ready(run_batch(params, naive)), repeats)
+    record("naive jit(vmap(diffeqsolve)) Kvaerno5 rtol=1e-6", "naive", n, seconds,
+           out["v_plateau"])  # fmt: skip
+    loop = jax.jit(lambda p: lax.map(lambda q: run_member(q, default)["v_plateau"], p))
+    seconds, v = median_time(lambda: jax.block_until_ready(loop(params)), repeats)
+    record("jitted loop over members (lax.map) Kvaerno3 rtol=1e-6", "loop", n, seconds, v)
+
+    sub = {k: x[:n_scipy] for k, x in members.items()}
+    for method in ("Radau", "BDF", "LSODA"):
+
+        def scipy_run(method=method):
+            return np.array([solve_reference(Params(**{k: x[i] for k, x in sub.items()}), T1,
+                                             method=method, rtol=1e-6, atol=1e-6).y[1, -1]
+                             for i in range(n_scipy)])  # fmt: skip
+
+        seconds, v = median_time(scipy_run, repeats)
+        record(f"SciPy solve_ivp {method} rtol=1e-6", f"scipy {method}", n_scipy, seconds, v)
+    for tol in (1e-7,) if quick else (1e-6, 1e-7, 1e-8):
+        seconds, out = median_time(
+            lambda tol=tol: cvodes.solve_members(members, t1=T1, rtol=tol, atol=tol), repeats
+        )
+        record(f"CVODES (CasADi) rtol={tol:g}, serial", "CVODES serial", n, seconds,
+               out["v_end"])  # fmt: skip
+    if not quick:
+        pool = cvodes.worker_pool(2)
+        try:
+            for tol in (1e-6, 1e-7, 1e-8):
+                seconds, out = median_time(lambda tol=tol: cvodes.solve_members_parallel(
+                    members, t1=T1, rtol=tol, atol=tol, pool=pool), repeats)  # fmt: skip
+                record(f"CVODES (CasADi) rtol={tol:g}, 2 processes", "CVODES 2 processes", n,
+                       seconds, out["v_end"])  # fmt: skip
+        finally:
+            pool.close()
+            pool.join()
+    return rows, sensitivity
