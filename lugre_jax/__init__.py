@@ -10,8 +10,9 @@ CLI's start-up import neither JAX nor diffrax until they are needed; this lets t
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from ._lazy import lazy_getattr
 
 __version__ = "0.1.0"
 
@@ -35,12 +36,7 @@ __all__ = [  # noqa: RUF022 - grouped as in _PUBLIC
 assert sorted(__all__) == sorted(_PUBLIC)
 
 
-def __getattr__(name: str):
-    if name in _PUBLIC:
-        value = getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'lugre_jax' has no attribute '{name}'")
+__getattr__ = lazy_getattr(__name__, _PUBLIC)
 
 
 def __dir__():

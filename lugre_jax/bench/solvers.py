@@ -17,33 +17,52 @@ SENSITIVITY = (("v_plateau", "v_peak"), ("m", "C", "E", "sigma0"))
 
 
 def engine(members, settings, chunk_size, order, sensitivity=None):
-    """The sweep engine's solve path in this process: cost-ordered, padded chunks.
+    """The sweep engine's solve path in this process: cost-ordered, padded chunks, then
+    the retry pass (members that ran out of steps, in chunks of 16 with the retry budget).
 
     Returns a function of no arguments → (v_plateau, lockstep factor).
     """
+    import dataclasses
+
     import pandas as pd
 
-    from ..batch import stack
-    from ..compiled import batch_solver
     from ..params import Params
+    from ..status import Status
     from ..sweep.chunks import plan
+    from ..sweep.engine import RETRY_CHUNK_SIZE
 
     n = len(next(iter(members.values())))
     table = pd.DataFrame(members)
     table.insert(0, "member", np.arange(n))
     chunks = plan(table, Params(), chunk_size, order=order)
-    solver = batch_solver(settings, chunk_size, sensitivity)
+    retry_settings = dataclasses.replace(
+        settings, max_steps=sweep_config(n).execution.retry_max_steps
+    )
 
-    def run():
-        v, steps, lock = np.empty(n), np.empty(n), 0.0
-        for c in chunks:
+    def solve(chunk_list, solver_settings, size, v, steps):
+        from ..batch import stack
+        from ..compiled import batch_solver
+
+        solver = batch_solver(solver_settings, size, sensitivity)
+        lock, stuck = 0.0, []
+        for c in chunk_list:
             k = len(c.members)
-            values = {a: np.concatenate([x, np.repeat(x[-1:], chunk_size - k)])
+            values = {a: np.concatenate([x, np.repeat(x[-1:], size - k)])
                       for a, x in c.values.items()}  # fmt: skip
             out = solver(stack(values).as_dict())
             v[c.members] = np.asarray(out["v_plateau"])[:k]
             steps[c.members] = np.asarray(out["num_steps"])[:k]
-            lock += float(np.max(np.asarray(out["num_steps"]))) * chunk_size
+            lock += float(np.max(np.asarray(out["num_steps"]))) * size
+            stuck += list(c.members[np.asarray(out["status"])[:k] == Status.MAX_STEPS])
+        return lock, stuck
+
+    def run():
+        v, steps = np.empty(n), np.empty(n)
+        lock, stuck = solve(chunks, settings, chunk_size, v, steps)
+        if stuck:
+            retry = plan(table.iloc[stuck].reset_index(drop=True), Params(), RETRY_CHUNK_SIZE,
+                         order="none", prefix="retry")  # fmt: skip
+            lock += solve(retry, retry_settings, RETRY_CHUNK_SIZE, v, steps)[0]
         return v, lock / steps.sum()
 
     return run

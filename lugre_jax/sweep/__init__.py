@@ -6,8 +6,9 @@ Names are imported on first use (PEP 562): a worker process imports `sweep.execu
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from .._lazy import lazy_getattr
 
 _PUBLIC = {
     "ConfigError": "config",
@@ -22,12 +23,7 @@ __all__ = ["ConfigError", "SweepConfig", "load_config", "SweepInterrupted", "run
            "members", "StoreError"]  # fmt: skip  # noqa: RUF022
 
 
-def __getattr__(name: str):
-    if name in _PUBLIC:
-        value = getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'lugre_jax.sweep' has no attribute '{name}'")
+__getattr__ = lazy_getattr(__name__, _PUBLIC)
 
 
 if TYPE_CHECKING:
