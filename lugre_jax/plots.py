@@ -178,14 +178,8 @@ def work_precision(rows, path: str | Path) -> Path:
         speed = [r["members_per_s"] for r in items]
         error = [max(r["err_vs_reference_max"], 1e-16) for r in items]
         ax.plot(speed, error, "o-", label=group)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("members/s")
-    ax.set_ylabel("worst relative error of v(t1)")
-    ax.set_title("work-precision (same members, one run)")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    return _save(fig, path)
+    return _log_log(fig, ax, path, "members/s", "worst relative error of v(t1)",
+                    "work-precision (same members, one run)")  # fmt: skip
 
 
 def throughput(rows, path: str | Path) -> Path:
@@ -196,11 +190,17 @@ def throughput(rows, path: str | Path) -> Path:
             label="lugre-jax sweep, 2 workers (start-up included)")  # fmt: skip
     ax.plot(n, [r["cvodes_2_processes"]["members_per_s"] for r in rows], "s-",
             label="CVODES rtol 1e-7, 2 processes (start-up included)")  # fmt: skip
+    return _log_log(fig, ax, path, "members", "members/s",
+                    "throughput against the number of members (same members, one run)")  # fmt: skip
+
+
+def _log_log(fig, ax, path, xlabel: str, ylabel: str, title: str) -> Path:
+    """The benchmark figures' common finish: log-log axes, labels, grid, legend, saved."""
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("members")
-    ax.set_ylabel("members/s")
-    ax.set_title("throughput against the number of members (same members, one run)")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     return _save(fig, path)

@@ -22,8 +22,6 @@ def engine(members, settings, chunk_size, order, sensitivity=None):
 
     Returns a function of no arguments → (v_plateau, lockstep factor).
     """
-    import dataclasses
-
     import pandas as pd
 
     from ..params import Params

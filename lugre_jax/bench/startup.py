@@ -41,11 +41,9 @@ print(json.dumps({{"import_s": t_import - t0, "trace_or_load_s": t_trace - t_imp
 
 def _env(cache: str) -> dict:
     # As a sweep worker runs: one XLA thread, equinox's checks as NaN (exportable traces).
-    from ..sweep.executors import WORKER_XLA_FLAGS
+    from ..sweep.executors import worker_environment
 
-    env = dict(os.environ, LUGRE_JAX_CACHE=cache, EQX_ON_ERROR="nan")
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + WORKER_XLA_FLAGS).strip()
-    return env
+    return dict(os.environ, LUGRE_JAX_CACHE=cache, **worker_environment())
 
 
 def _batch_compile(cache: str, size: int) -> dict:
