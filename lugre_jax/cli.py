@@ -14,7 +14,7 @@ EXIT_USAGE = 2
 # Commands whose solves run with equinox's runtime checks turned into NaN (each member
 # reports its own status instead), which also lets their traces be exported and loaded
 # by the next process (`compiled.py`). Equinox reads EQX_ON_ERROR once, at import.
-_NAN_ON_ERROR = {"simulate", "sweep", "bench"}
+_SOLVER_ENVIRONMENT = {"simulate", "sweep", "bench"}
 
 
 class UsageError(Exception):
@@ -316,7 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--only", action="append", choices=["solvers", "scaling", "startup"],
                     help="run only this section (repeatable)")  # fmt: skip
     be.add_argument("--render", action="store_true",
-                    help="no run: rewrite bench.md, plots (and --readme) from DIR/bench.json")
+                    help="no run: rewrite bench.md, plots (and --readme) "
+                         "from DIR/bench.json")  # fmt: skip
     be.set_defaults(func=cmd_bench)
 
     rep = sub.add_parser("reproduce", help="reproduce the paper's figures and tables")
@@ -343,8 +344,13 @@ def _interrupted():
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        if args.command in _NAN_ON_ERROR and "equinox" not in sys.modules:
-            os.environ.setdefault("EQX_ON_ERROR", "nan")
+        if args.command in _SOLVER_ENVIRONMENT and "jax" not in sys.modules:
+            # The environment of a sweep's workers (`worker_environment`), here too: this
+            # process solves chunks while they start, and under the same XLA flags it
+            # shares their entries in the persistent compilation cache.
+            from .sweep.executors import worker_environment
+
+            os.environ.update(worker_environment())
         from .runtime import configure
 
         configure()

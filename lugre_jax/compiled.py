@@ -13,6 +13,7 @@ equinox reads it once, at import), the plain `jit` path is used.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import os
@@ -49,6 +50,26 @@ def exportable() -> bool:
     return getattr(errors, "EQX_ON_ERROR", None) == "nan" and _export_dir() is not None
 
 
+def _canonical(value):
+    """A repr-able form of `value` that is equal for equal values: equinox's repr of a
+    module leaves out the fields that are its defaults by identity, so an unpickled copy of
+    the same settings (in a worker) would otherwise get another key."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        fields = dataclasses.fields(value)
+        return (type(value).__name__,) + tuple(
+            (f.name, _canonical(getattr(value, f.name))) for f in fields
+        )
+    if isinstance(value, tuple | list):
+        return tuple(_canonical(v) for v in value)
+    return value
+
+
+def _export_path(name: str, key) -> Path:
+    text = repr((name, _canonical(key), jax.__version__, _source_digest()))
+    digest = hashlib.sha256(text.encode()).hexdigest()[:32]
+    return _export_dir() / f"{name}-{digest}.jaxexport"
+
+
 def exported(name: str, fn: Callable, example, key) -> Callable:
     """`jit(fn)`, traced once per machine: loaded from the export cache when present.
 
@@ -57,11 +78,8 @@ def exported(name: str, fn: Callable, example, key) -> Callable:
     """
     if not exportable():
         return jax.jit(fn)
-    digest = hashlib.sha256(
-        repr((name, key, jax.__version__, _source_digest())).encode()
-    ).hexdigest()[:32]
-    directory = _export_dir()
-    path = directory / f"{name}-{digest}.jaxexport"
+    path = _export_path(name, key)
+    directory = path.parent
     try:
         if path.exists():
             exported_fn = jax.export.deserialize(bytearray(path.read_bytes()))
@@ -78,6 +96,19 @@ def exported(name: str, fn: Callable, example, key) -> Callable:
 
 def _columns(shape) -> dict:
     return {name: jax.ShapeDtypeStruct(shape, np.float64) for name in ALL_NAMES}
+
+
+def batch_solver_is_cheap(settings, size: int, sensitivity=None) -> bool:
+    """Whether `batch_solver(...)` costs this process no tracing: loaded here already, or
+    exported on this machine (then it is also in the persistent compilation cache, unless
+    that was compiled under other XLA flags)."""
+    key = (settings, size, sensitivity)
+    if key in _loaded_batch_solvers:
+        return True
+    return exportable() and _export_path("batch", key).exists()
+
+
+_loaded_batch_solvers: set = set()
 
 
 @functools.cache
@@ -98,7 +129,9 @@ def batch_solver(settings, size: int, sensitivity=None):
 
         return jax.vmap(one)(Params(**columns))
 
-    return exported("batch", fn, _columns((size,)), (settings, size, sensitivity))
+    key = (settings, size, sensitivity)
+    _loaded_batch_solvers.add(key)
+    return exported("batch", fn, _columns((size,)), key)
 
 
 @functools.cache

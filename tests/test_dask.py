@@ -185,8 +185,8 @@ class KillWhenBusy:
         self.lost: list[str] = []  # chunks the victim held (running or assigned) when it died
         self.yielded: list[str] = []
 
-    def map_unordered(self, fn, tasks):
-        for result in self.executor.map_unordered(fn, tasks):
+    def map_unordered(self, fn, tasks, local=None):
+        for result in self.executor.map_unordered(fn, tasks, local):
             if self.victim.poll() is None:
                 self.lost = self._kill_when_busy()
             self.yielded.append(result.name)

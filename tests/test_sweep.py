@@ -16,7 +16,7 @@ import pytest
 import lugre_jax as lj
 from lugre_jax import cli
 from lugre_jax.sweep import ConfigError, load_config, run_sweep
-from lugre_jax.sweep.executors import InProcess
+from lugre_jax.sweep.executors import InProcess, ProcessPool, _ready
 from lugre_jax.sweep.store import StoreError
 
 SMALL = """
@@ -136,6 +136,37 @@ def test_retry_pass_rescues_stuck_members(reference_sweep, small_config, tmp_pat
                                rtol=1e-12)  # fmt: skip
 
 
+# `_ready` returns the pid of the process that ran it: who solved each task.
+def test_process_pool_gives_every_task_once_to_the_workers():
+    pool = ProcessPool(2)
+    try:
+        pids = list(pool.map_unordered(_ready, range(7)))
+    finally:
+        pool.close()
+    assert len(pids) == 7 and os.getpid() not in pids and pool.solved_here == 0
+
+
+def test_process_pool_solves_a_few_tasks_here_without_starting_workers():
+    pool = ProcessPool(2)
+    count = ProcessPool.SOLVE_HERE_MAX
+    pids = list(pool.map_unordered(_ready, range(count), local=lambda task: True))
+    pool.close()
+    assert pids == [os.getpid()] * count and not pool.describe()["workers_started"]
+
+
+def test_process_pool_solves_the_first_task_here_then_starts_workers():
+    pool = ProcessPool(2)
+    count = 3 * ProcessPool.SOLVE_HERE_MAX
+    try:
+        pids = list(pool.map_unordered(_ready, range(count), local=lambda task: True))
+    finally:
+        pool.close()
+    # The first task (on a cold cache: the compile, shared through the export) is always
+    # solved here; the rest by whoever is free.
+    assert len(pids) == count and pids[0] == os.getpid()
+    assert pool.describe()["workers_started"] and pool.solved_here >= 1
+
+
 def test_existing_dir_refused_without_resume(reference_sweep, small_config):
     with pytest.raises(StoreError, match="--resume"):
         run_sweep(small_config, reference_sweep.store.root, executor=InProcess(), progress=False)
@@ -187,6 +218,25 @@ def test_resume_after_interruption(reference_sweep, small_config, tmp_path, how)
     table = pd.read_parquet(out / "results.parquet")
     assert list(table["member"]) == list(range(24))
     np.testing.assert_allclose(_numeric(table), _numeric(reference_sweep.table), rtol=1e-12)
+
+
+def test_cli_sweep_on_workers_matches_in_process(reference_sweep, small_config, tmp_path):
+    # The default executor, as a user gets it: this process compiles and exports the solve
+    # on its first chunk while 2 workers start, then they load it and take chunks too.
+    out = tmp_path / "out"
+    proc = _cli("sweep", small_config.path, "--out", str(out), "--no-progress", "--no-plots",
+                "--workers", "2", "--chunk-size", "2")  # fmt: skip
+    _, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr
+    described = json.loads((out / "run.json").read_text())["executor"]
+    assert described["kind"] == "process-pool" and described["workers_started"]
+    assert described["chunks_solved_in_parent"] >= 1
+    table = pd.read_parquet(out / "results.parquet")
+    assert list(table["status"]) == list(reference_sweep.table["status"])
+    # Workers and this process compile under other XLA flags and equinox settings than the
+    # test process (other kernels): values agree to well within the solver tolerance.
+    np.testing.assert_allclose(table["v_plateau"], reference_sweep.table["v_plateau"],
+                               rtol=1e-7)  # fmt: skip
 
 
 BAD_CONFIGS = {

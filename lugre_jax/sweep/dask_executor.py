@@ -179,8 +179,11 @@ class DaskExecutor:
             self._shut_down()
             raise
 
-    def map_unordered(self, fn: Callable, tasks: Iterable) -> Iterator[Any]:
-        """Submit every task, then yield each result once, as it completes.
+    def map_unordered(
+        self, fn: Callable, tasks: Iterable, local: Callable[[Any], bool] | None = None
+    ) -> Iterator[Any]:
+        """Submit every task, then yield each result once, as it completes (`local` is
+        not used: a cluster's workers are up already, or start in parallel).
 
         Raises `ChunkLostError` when Dask gives up on a task (its workers kept dying),
         `SchedulerError` when the scheduler is lost, and a task's own exception otherwise.

@@ -20,7 +20,7 @@ from .config import SweepConfig
 from .executors import Executor, make_executor
 from .provenance import provenance
 from .store import SweepStore, atomic_write_json
-from .task import ChunkResult, ChunkTask, solve_chunk
+from .task import ChunkResult, ChunkTask, solve_chunk, worth_solving_here
 
 RETRY_CHUNK_SIZE = 16  # members that exhausted the first budget: few, and slow
 
@@ -75,7 +75,8 @@ def _run_tasks(executor: Executor, tasks, store: SweepStore, values, pass_name, 
     """Solve tasks, saving each chunk as soon as it returns; Ctrl-C stops cleanly."""
     seconds = []
     try:
-        for result in executor.map_unordered(solve_chunk, tasks):
+        results = executor.map_unordered(solve_chunk, tasks, local=worth_solving_here)
+        for result in results:
             store.write_chunk(result.name, _rows(result, values[result.name], pass_name))
             seconds.append(result.seconds)
             progress.update(len(result.columns["member"]))

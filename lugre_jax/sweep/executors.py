@@ -7,18 +7,26 @@ by worker processes, each taking whole chunks.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import multiprocessing
 import os
+import queue
 import signal
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol
 
 
 class Executor(Protocol):
-    """Runs `fn` over tasks and yields results as they complete (any order)."""
+    """Runs `fn` over tasks and yields results as they complete (any order).
 
-    def map_unordered(self, fn: Callable, tasks: Iterable) -> Iterator[Any]: ...
+    `local(task)`: whether this process may solve `task` itself cheaply; an executor may
+    use it while its workers start (`ProcessPool`) or ignore it.
+    """
+
+    def map_unordered(
+        self, fn: Callable, tasks: Iterable, local: Callable[[Any], bool] | None = None
+    ) -> Iterator[Any]: ...
 
     def close(self) -> None: ...
 
@@ -30,7 +38,7 @@ class Executor(Protocol):
 class InProcess:
     """Solve chunks one after another in this process (no start-up cost)."""
 
-    def map_unordered(self, fn, tasks):
+    def map_unordered(self, fn, tasks, local=None):
         for task in tasks:
             yield fn(task)
 
@@ -46,7 +54,10 @@ class InProcess:
 
 # One XLA thread per worker: the solve is a sequential while loop, and two workers on two
 # cores would otherwise contend for each other's thread pools.
-WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
+
+
+WORKER_NICENESS = 5
 
 
 def worker_environment() -> dict[str, str]:
@@ -56,8 +67,13 @@ def worker_environment() -> dict[str, str]:
     down, and so that `compiled.py` can export the traced solve. Equinox reads EQX_ON_ERROR
     once, at import, and a spawned child imports it while unpickling its first function,
     before any initializer runs: hence the environment, not the initializer."""
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    named = {flag.split("=")[0] for flag in flags}
+    # Only flags not set already: the same flags in the same order give this process and
+    # its workers the same keys in the persistent compilation cache.
+    flags += [flag for flag in WORKER_XLA_FLAGS.split() if flag.split("=")[0] not in named]
     return {
-        "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " " + WORKER_XLA_FLAGS).strip(),
+        "XLA_FLAGS": " ".join(flags),
         "EQX_ON_ERROR": os.environ.get("EQX_ON_ERROR", "nan"),
     }
 
@@ -80,33 +96,117 @@ def _init_worker(cache_dir: str | None) -> None:
     # The parent handles Ctrl-C and terminates the pool; workers must not die half-way
     # through writing a result back.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Below the parent, which solves chunks while the workers start (`ProcessPool`).
+    os.nice(WORKER_NICENESS)
     from ..runtime import configure
 
     configure(cache_dir)
 
 
+def _ready(fn: Callable) -> int:
+    """A worker's first task, its process id: unpickling the argument `fn` has imported
+    its module (JAX and the solver), so the worker is ready for real tasks."""
+    del fn
+    return os.getpid()
+
+
 class ProcessPool:
-    """`workers` spawned processes (JAX is not fork-safe), each solving whole chunks."""
+    """`workers` spawned processes (JAX is not fork-safe), each solving whole chunks.
 
-    def __init__(self, workers: int, cache_dir: str | None = None):
+    A spawned worker takes 1-2 s to import JAX and load the compiled solve. Where
+    `map_unordered`'s `local(task)` says so (the compiled solve is loaded or exported
+    already, or compiling it here exports it for the workers too), this process solves
+    chunks while the workers start:
+    - a sweep of at most `SOLVE_HERE_MAX` chunks is solved here alone and no worker is
+      started, since starting them costs more than they would save;
+    - a larger one starts the workers, but gives them no chunk before this process has
+      solved its first (on a cold cache: compiled and exported the solve once, instead of
+      once per worker at the same time, which measured 2× slower on 2 cores); it keeps
+      taking chunks until every worker is up, then stops (two busy workers fill two
+      cores). Workers run at a lower priority, so the chunks that this process holds
+      finish at its full speed.
+    Each worker is fed at most `PREFETCH` chunks ahead, so none sits in a queue that a free
+    process could take.
+    """
+
+    PREFETCH = 2
+    SOLVE_HERE_MAX = 4
+
+    def __init__(self, workers: int, cache_dir: str | None = None, *, helps: bool = True):
         self.workers = workers
-        context = multiprocessing.get_context("spawn")
-        with _environment(worker_environment()):  # inherited by the spawned children
-            self._pool = context.Pool(workers, initializer=_init_worker, initargs=(cache_dir,))
+        self.cache_dir = cache_dir
+        self.helps = helps  # False: this process only hands out chunks
+        self.solved_here = 0  # chunks this process solved itself
+        self._pool = None  # started on first need
 
-    def map_unordered(self, fn, tasks):
-        yield from self._pool.imap_unordered(fn, tasks)
+    def _start(self):
+        if self._pool is None:
+            context = multiprocessing.get_context("spawn")
+            with _environment(worker_environment()):  # inherited by the spawned children
+                self._pool = context.Pool(self.workers, initializer=_init_worker,
+                                          initargs=(self.cache_dir,))  # fmt: skip
+        return self._pool
+
+    def map_unordered(self, fn, tasks, local: Callable[[Any], bool] | None = None):
+        todo = collections.deque(tasks)
+        here = self.helps and local is not None and all(local(task) for task in todo)
+        if here and len(todo) <= self.SOLVE_HERE_MAX and self._pool is None:
+            while todo:
+                self.solved_here += 1
+                yield fn(todo.popleft())
+            return
+        pool = self._start()
+        events: queue.SimpleQueue = queue.SimpleQueue()  # (kind, value) from pool threads
+        ready = in_flight = 0
+
+        def submit(count):
+            nonlocal in_flight
+            for _ in range(min(count, len(todo))):
+                pool.apply_async(fn, (todo.popleft(),),
+                                 callback=lambda r: events.put(("result", r)),
+                                 error_callback=lambda e: events.put(("error", e)))  # fmt: skip
+                in_flight += 1
+
+        for _ in range(self.workers):
+            pool.apply_async(_ready, (fn,), callback=lambda r: events.put(("ready", r)),
+                             error_callback=lambda e: events.put(("error", e)))  # fmt: skip
+        if here and todo:
+            self.solved_here += 1
+            yield fn(todo.popleft())
+        while todo or in_flight:
+            if ready < self.workers and todo and here:
+                self.solved_here += 1
+                yield fn(todo.popleft())
+                try:
+                    kind, value = events.get_nowait()
+                except queue.Empty:
+                    continue
+            else:
+                kind, value = events.get()
+            if kind == "error":
+                raise value
+            if kind == "ready":
+                ready += 1
+                submit(self.PREFETCH)
+            else:
+                in_flight -= 1
+                submit(1)
+                yield value
 
     def close(self):
-        self._pool.close()
-        self._pool.join()
+        # Every task has returned by now; what may still run is a worker starting up (a
+        # sweep that this process finished alone), which need not be waited for.
+        self.terminate()
 
     def terminate(self):
-        self._pool.terminate()
-        self._pool.join()
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
 
     def describe(self):
-        return {"kind": "process-pool", "workers": self.workers, "xla_flags": WORKER_XLA_FLAGS}
+        return {"kind": "process-pool", "workers": self.workers, "xla_flags": WORKER_XLA_FLAGS,
+                "workers_started": self._pool is not None,
+                "chunks_solved_in_parent": self.solved_here}  # fmt: skip
 
 
 def make_executor(

@@ -46,6 +46,15 @@ def solve_chunk(task: ChunkTask) -> ChunkResult:
     return ChunkResult(task.name, columns, time.perf_counter() - start)
 
 
+def worth_solving_here(task: ChunkTask) -> bool:
+    """Whether the process that runs a sweep should solve `task` while its workers start:
+    the compiled solve is loaded here or exported already (cheap), or compiling it here
+    exports it, so that the workers load it instead of each compiling its own."""
+    from ..compiled import batch_solver_is_cheap, exportable
+
+    return exportable() or batch_solver_is_cheap(task.settings, task.size, task.sensitivity)
+
+
 def _solve_rows(task: ChunkTask, base: Params, rows: np.ndarray) -> dict[str, np.ndarray]:
     import jax
 
