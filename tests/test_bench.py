@@ -10,11 +10,9 @@ def test_bench_quick_runs_every_peer(tmp_path, capsys):
     assert cli.main(["bench", "--quick", "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "bench.json").read_text())
     groups = {row["group"] for row in result["rows"]}
-    assert {"Kvaerno3", "ordering off", "linear solver", "naive", "loop", "scipy Radau",
-            "scipy BDF", "scipy LSODA", "CVODES serial"} <= groups  # fmt: skip
-    # The sensitivity solve ran on the same members (its cost ratio is reported, not tested).
-    assert result["sensitivity"]["members"] == result["rows"][0]["members"]
-    assert math.isfinite(result["sensitivity"]["ratio"])
+    assert {"Kvaerno3", "ordering off", "naive", "loop", "scipy Radau", "scipy BDF",
+            "scipy LSODA", "CVODES serial"} <= groups  # fmt: skip
+    assert result["sensitivity"] is None  # the full run only
     for row in result["rows"]:
         assert math.isfinite(row["err_vs_reference_max"]), row["name"]
         assert row["members_per_s"] > 0

@@ -111,19 +111,25 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict]:
     seconds, (v, lock) = median_time(engine(members, default, chunk, "none"), repeats)
     record("lugre-jax engine Kvaerno3 rtol=1e-6, no ordering", "ordering off", n, seconds, v,
            lockstep=lock, chunk=chunk)  # fmt: skip
-    for linear in ("small",) if quick else ("small", "lu"):
-        settings = dataclasses.replace(default, linear_solver=linear)
-        seconds, (v, lock) = median_time(engine(members, settings, chunk, "cost"), repeats)
-        record(f"lugre-jax engine Kvaerno3 rtol=1e-6, linear solver '{linear}'",
-               "linear solver", n, seconds, v, lockstep=lock, chunk=chunk)  # fmt: skip
+    # `--quick` is a smoke test of the peers: the engine's other variants (each its own
+    # compile, ~10 s) and the sensitivity solve (tested in test_linsolve.py and
+    # test_sensitivity_sweep.py) are left to the full run.
+    sensitivity = None
+    if not quick:
+        for linear in ("small", "lu"):
+            settings = dataclasses.replace(default, linear_solver=linear)
+            seconds, (v, lock) = median_time(engine(members, settings, chunk, "cost"), repeats)
+            record(f"lugre-jax engine Kvaerno3 rtol=1e-6, linear solver '{linear}'",
+                   "linear solver", n, seconds, v, lockstep=lock, chunk=chunk)  # fmt: skip
 
-    # The sensitivity sweep's solve (plain metrics + d/d(m, C, E, sigma0) of v_plateau and
-    # v_peak by forward mode) against the plain one, same members and chunks.
-    plain, _ = median_time(engine(members, default, chunk, "cost"), repeats)
-    sens, _ = median_time(engine(members, default, chunk, "cost", SENSITIVITY), repeats)
-    sensitivity = {"members": n, "plain_s": plain, "sensitivity_s": sens, "ratio": sens / plain,
-                   "metrics": SENSITIVITY[0], "wrt": SENSITIVITY[1]}  # fmt: skip
-    print(json.dumps({"sensitivity": sensitivity}), flush=True)
+        # The sensitivity sweep's solve (plain metrics + d/d(m, C, E, sigma0) of v_plateau
+        # and v_peak by forward mode) against the plain one, same members and chunks.
+        plain, _ = median_time(engine(members, default, chunk, "cost"), repeats)
+        sens, _ = median_time(engine(members, default, chunk, "cost", SENSITIVITY), repeats)
+        sensitivity = {"members": n, "plain_s": plain, "sensitivity_s": sens,
+                       "ratio": sens / plain, "metrics": SENSITIVITY[0],
+                       "wrt": SENSITIVITY[1]}  # fmt: skip
+        print(json.dumps({"sensitivity": sensitivity}), flush=True)
 
     # diffrax as it comes: Kvaerno5, lineax LU, I-control (which needs more steps than the
     # sweep's first-pass budget for some members).
