@@ -98,17 +98,12 @@ def _columns(shape) -> dict:
     return {name: jax.ShapeDtypeStruct(shape, np.float64) for name in ALL_NAMES}
 
 
-def batch_solver_is_cheap(settings, size: int, sensitivity=None) -> bool:
-    """Whether `batch_solver(...)` costs this process no tracing: loaded here already, or
-    exported on this machine (then it is also in the persistent compilation cache, unless
-    that was compiled under other XLA flags)."""
-    key = (settings, size, sensitivity)
-    if key in _loaded_batch_solvers:
-        return True
-    return exportable() and _export_path("batch", key).exists()
+def batch_solver_loaded(settings, size: int, sensitivity=None) -> bool:
+    """Whether this process has `batch_solver(settings, size, sensitivity)` already."""
+    return (settings, size, sensitivity) in _loaded_batch_solvers
 
 
-_loaded_batch_solvers: set = set()
+_loaded_batch_solvers: set = set()  # the keys of `batch_solver`'s cache
 
 
 @functools.cache

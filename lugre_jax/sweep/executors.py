@@ -55,9 +55,7 @@ class InProcess:
 # One XLA thread per worker: the solve is a sequential while loop, and two workers on two
 # cores would otherwise contend for each other's thread pools.
 WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
-
-
-WORKER_NICENESS = 5
+WORKER_NICENESS = 5  # below the process that runs the sweep (see `ProcessPool`)
 
 
 def worker_environment() -> dict[str, str]:
@@ -96,7 +94,6 @@ def _init_worker(cache_dir: str | None) -> None:
     # The parent handles Ctrl-C and terminates the pool; workers must not die half-way
     # through writing a result back.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # Below the parent, which solves chunks while the workers start (`ProcessPool`).
     os.nice(WORKER_NICENESS)
     from ..runtime import configure
 
@@ -150,10 +147,14 @@ class ProcessPool:
     def map_unordered(self, fn, tasks, local: Callable[[Any], bool] | None = None):
         todo = collections.deque(tasks)
         here = self.helps and local is not None and all(local(task) for task in todo)
+
+        def solve_here():
+            self.solved_here += 1
+            return fn(todo.popleft())
+
         if here and len(todo) <= self.SOLVE_HERE_MAX and self._pool is None:
             while todo:
-                self.solved_here += 1
-                yield fn(todo.popleft())
+                yield solve_here()
             return
         pool = self._start()
         events: queue.SimpleQueue = queue.SimpleQueue()  # (kind, value) from pool threads
@@ -171,12 +172,10 @@ class ProcessPool:
             pool.apply_async(_ready, (fn,), callback=lambda r: events.put(("ready", r)),
                              error_callback=lambda e: events.put(("error", e)))  # fmt: skip
         if here and todo:
-            self.solved_here += 1
-            yield fn(todo.popleft())
+            yield solve_here()
         while todo or in_flight:
             if ready < self.workers and todo and here:
-                self.solved_here += 1
-                yield fn(todo.popleft())
+                yield solve_here()
                 try:
                     kind, value = events.get_nowait()
                 except queue.Empty:

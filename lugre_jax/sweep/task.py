@@ -48,11 +48,12 @@ def solve_chunk(task: ChunkTask) -> ChunkResult:
 
 def worth_solving_here(task: ChunkTask) -> bool:
     """Whether the process that runs a sweep should solve `task` while its workers start:
-    the compiled solve is loaded here or exported already (cheap), or compiling it here
-    exports it, so that the workers load it instead of each compiling its own."""
-    from ..compiled import batch_solver_is_cheap, exportable
+    its compiled solve is loaded here already, or this process exports what it compiles
+    (then the workers load that instead of each compiling its own, and a solve exported
+    before is only loaded here)."""
+    from ..compiled import batch_solver_loaded, exportable
 
-    return exportable() or batch_solver_is_cheap(task.settings, task.size, task.sensitivity)
+    return exportable() or batch_solver_loaded(task.settings, task.size, task.sensitivity)
 
 
 def _solve_rows(task: ChunkTask, base: Params, rows: np.ndarray) -> dict[str, np.ndarray]:
