@@ -6,9 +6,12 @@ batch of `Params` and differentiated with `jax.jacfwd` (forward-mode adjoint).
 
 from __future__ import annotations
 
+import contextlib
+import threading
 from typing import NamedTuple
 
 import diffrax
+import diffrax._solver.runge_kutta as _runge_kutta
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -60,6 +63,45 @@ def _make_solver(settings: SolverSettings):
     return SOLVERS[settings.solver](root_finder=root_finder)
 
 
+class _OptimistixWithStageAdjoint:
+    """optimistix, except that `root_find` differentiates by `ImplicitAdjoint(linear_solver)`."""
+
+    def __init__(self, linear_solver):
+        self._adjoint = optx.ImplicitAdjoint(linear_solver=linear_solver)
+
+    def __getattr__(self, name):
+        return getattr(optx, name)
+
+    def root_find(self, *args, **kwargs):
+        return optx.root_find(*args, adjoint=self._adjoint, **kwargs)
+
+
+_STAGE_ADJOINT_LOCK = threading.RLock()
+
+
+@contextlib.contextmanager
+def _stage_tangents_by(linear_solver):
+    """While a solve is traced, solve the tangents of its implicit stages by `linear_solver`.
+
+    Each implicit stage of diffrax's Runge-Kutta solvers is an `optx.root_find`, which
+    diffrax 0.7 calls with optimistix's default `ImplicitAdjoint`: under `jvp` (or `grad`)
+    every stage's tangent then goes through lineax's `AutoLinearSolver`, a materialized
+    4×4 Jacobian and a batched LAPACK LU, the slow path of the "lu" bench row. diffrax has
+    no argument for it, so its Runge-Kutta module sees, for the duration of the trace, an
+    optimistix whose `root_find` uses the Newton iterations' own linear solver. Only the
+    derivatives change (the adjoint does not enter the primal), and they are the same
+    linear systems solved another way (tested against lineax's LU). The lock keeps two
+    threads of this process from tracing under each other's swap.
+    """
+    with _STAGE_ADJOINT_LOCK:
+        original = _runge_kutta.optx
+        _runge_kutta.optx = _OptimistixWithStageAdjoint(linear_solver)
+        try:
+            yield
+        finally:
+            _runge_kutta.optx = original
+
+
 def _hold_after(ts, ys, t_end, y_end):
     """Entries after the end of the run (+inf in diffrax) → the final time and state, so
     every downstream reduction stays finite (and differentiable)."""
@@ -89,27 +131,28 @@ def solve(params: Params, settings: SolverSettings) -> RawSolution:
         if settings.adjoint == "forward"
         else diffrax.RecursiveCheckpointAdjoint()
     )
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(lambda t, y, args: cylinder.scaled_rates(t, y, args[0], model)),
-        _make_solver(settings),
-        t0=0.0,
-        t1=settings.t1,
-        dt0=None,
-        y0=(zero, zero, zero, zero),
-        args=(params, limit),
-        saveat=diffrax.SaveAt(subs=subs),
-        stepsize_controller=diffrax.PIDController(
-            rtol=settings.rtol,
-            atol=settings.atol,
-            dtmax=settings.dt_max,
-            pcoeff=settings.pcoeff,
-            icoeff=settings.icoeff,
-        ),
-        event=diffrax.Event(_end_of_stroke, root_finder=optx.Newton(rtol=1e-10, atol=1e-10)),
-        max_steps=settings.max_steps,
-        adjoint=adjoint,
-        throw=False,
-    )
+    with _stage_tangents_by(LINEAR_SOLVERS[settings.linear_solver]()):
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(lambda t, y, args: cylinder.scaled_rates(t, y, args[0], model)),
+            _make_solver(settings),
+            t0=0.0,
+            t1=settings.t1,
+            dt0=None,
+            y0=(zero, zero, zero, zero),
+            args=(params, limit),
+            saveat=diffrax.SaveAt(subs=subs),
+            stepsize_controller=diffrax.PIDController(
+                rtol=settings.rtol,
+                atol=settings.atol,
+                dtmax=settings.dt_max,
+                pcoeff=settings.pcoeff,
+                icoeff=settings.icoeff,
+            ),
+            event=diffrax.Event(_end_of_stroke, root_finder=optx.Newton(rtol=1e-10, atol=1e-10)),
+            max_steps=settings.max_steps,
+            adjoint=adjoint,
+            throw=False,
+        )
     unscale = lambda ys: tuple(y * s for y, s in zip(ys, scale, strict=True))  # noqa: E731
     t_end = sol.ts[0][0]
     y_end = tuple(y[0] for y in unscale(sol.ys[0]))
