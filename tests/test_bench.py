@@ -13,6 +13,11 @@ def test_bench_quick_runs_every_peer(tmp_path, capsys):
     assert {"Kvaerno3", "ordering off", "naive", "loop", "scipy Radau", "scipy BDF",
             "scipy LSODA", "CVODES serial"} <= groups  # fmt: skip
     assert result["sensitivity"] is None  # the full run only
+    side = result["side_by_side"]  # one round of the engine against serial CVODES
+    assert side["rounds"] == 1 and len(side["seconds"]["engine"]) == 1
+    (peer,) = side["speedup"]
+    assert peer.startswith("CVODES rtol=") and peer.endswith("serial")
+    assert side["speedup_median"][peer] > 0
     for row in result["rows"]:
         assert math.isfinite(row["err_vs_reference_max"]), row["name"]
         assert row["members_per_s"] > 0
@@ -28,6 +33,6 @@ def test_bench_quick_runs_every_peer(tmp_path, capsys):
     text = readme.read_text()
     assert text.startswith("intro\n<!-- bench:begin -->\nMachine: ")
     assert text.endswith("<!-- bench:end -->\noutro\n") and "stale" not in text
-    assert result["rows"][0]["name"] in text
+    assert result["rows"][0]["name"] in text and "**Side by side** (1 alternating" in text
     readme.write_text("no markers\n")
     assert cli.main(argv) == 2

@@ -31,7 +31,7 @@ def run_bench(out_dir: str | Path, *, quick: bool = False, readme: str | Path | 
     if "solvers" in sections:
         from .solvers import solver_rows
 
-        result["rows"], result["sensitivity"] = solver_rows(quick)
+        result["rows"], result["sensitivity"], result["side_by_side"] = solver_rows(quick)
     if "scaling" in sections:
         from .scaling import scaling_rows
 

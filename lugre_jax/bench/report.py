@@ -29,6 +29,14 @@ def markdown(result: dict) -> str:
     ratios = peer_ratios(result["rows"])
     if ratios:
         lines += ["", ratios]
+    side = result.get("side_by_side")
+    if side:
+        members = result["rows"][0]["members"]
+        parts = [f"{side['speedup_median'][name]:.2f}× (rounds {min(v):.2f}-{max(v):.2f}) "
+                 f"{name}" for name, v in side["speedup"].items()]  # fmt: skip
+        lines += ["", f"**Side by side** ({side['rounds']} alternating rounds on the same "
+                  f"{members} members; the engine in one process): the engine at the "
+                  f"defaults is " + "; ".join(parts) + "."]  # fmt: skip
     sens = result.get("sensitivity")
     if sens:
         lines += ["", f"**Sensitivities**: the solve with d/d({', '.join(sens['wrt'])}) of "

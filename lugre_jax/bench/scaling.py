@@ -32,18 +32,10 @@ def _sweep_once(config, root: Path) -> tuple[float, object]:
     return time.perf_counter() - start, result
 
 
-def _sweep_rate(n: int, workers: int, chunk: int, repeats: int, root: Path, exact,
-                warmup: bool = True) -> dict:  # fmt: skip
-    config = sweep_config(n, "lhs", workers=workers, chunk_size=chunk)
-    if warmup:  # a sweep with the same chunk shape, so every timed run is warm
-        warm = min(n, 2 * chunk)
-        _sweep_once(sweep_config(warm, "lhs", workers=workers, chunk_size=chunk), root)
-    walls, inside = [], []
-    for _ in range(repeats):
-        wall, result = _sweep_once(config, root)
-        walls.append(wall)
-        inside.append(result.run["chunk_seconds_sum"] / workers)
-    table = result.table
+def _engine_summary(n, workers, chunk, runs, exact) -> dict:
+    walls = [wall for wall, _ in runs]
+    inside = [result.run["chunk_seconds_sum"] / workers for _, result in runs]
+    table = runs[-1][1].table
     v = table["v_plateau"].to_numpy()
     members = {k: table[k].to_numpy() for k in RANGES}
     return {"members": n, "workers": workers, "chunk": chunk,
@@ -53,17 +45,35 @@ def _sweep_rate(n: int, workers: int, chunk: int, repeats: int, root: Path, exac
             "err_vs_steady_max": float(np.nanmax(np.abs(v / exact(members) - 1)))}  # fmt: skip
 
 
-def _cvodes_rate(n: int, repeats: int, exact) -> dict:
-    from ..peers import cvodes
+def _engine_runs(n, workers, chunk, root, warmup=True):
+    """A function of no arguments → one timed sweep (after an optional warm-up sweep with
+    the same chunk shape, so that every timed run is warm)."""
+    config = sweep_config(n, "lhs", workers=workers, chunk_size=chunk)
+    if warmup:
+        _sweep_once(sweep_config(min(n, 2 * chunk), "lhs", workers=workers, chunk_size=chunk),
+                    root)  # fmt: skip
+    return lambda: _sweep_once(config, root)
+
+
+def _cvodes_members(n: int) -> dict:
     from ..sweep.sampling import members as sample
 
     table = sample(sweep_config(n, "lhs"))
-    members = {k: table[k].to_numpy() for k in RANGES}
-    walls = []
-    for _ in range(repeats):
-        start = time.perf_counter()  # its own pool start-up included, as a script would
-        out = cvodes.solve_members_parallel(members, t1=T1, rtol=1e-7, atol=1e-7, processes=2)
-        walls.append(time.perf_counter() - start)
+    return {k: table[k].to_numpy() for k in RANGES}
+
+
+def _cvodes_once(members) -> tuple[float, dict]:
+    from ..peers import cvodes
+
+    start = time.perf_counter()  # its own pool start-up included, as a script would
+    out = cvodes.solve_members_parallel(members, t1=T1, rtol=1e-7, atol=1e-7, processes=2)
+    return time.perf_counter() - start, out
+
+
+def _cvodes_summary(members, runs, exact) -> dict:
+    n = len(next(iter(members.values())))
+    walls = [wall for wall, _ in runs]
+    out = runs[-1][1]
     v = out["v_end"]
     return {"members": n, "workers": 2, "seconds": float(np.median(walls)),
             "members_per_s": n / float(np.median(walls)), "ok": int(out["ok"].sum()),
@@ -89,14 +99,29 @@ def scaling_rows(quick: bool) -> dict:
     with tempfile.TemporaryDirectory(prefix="lugre-bench-") as tmp:
         root = Path(tmp)
         for n in sizes:
-            engine = _sweep_rate(n, 2, 256, repeats, root, exact, warmup=not quick)
-            peer = _cvodes_rate(n, repeats, exact)
+            # Alternating, engine then CVODES, so that a change of the machine's load
+            # between repeats weighs on both; the ratio is the median of the rounds'.
+            engine_once = _engine_runs(n, 2, 256, root, warmup=not quick)
+            peer_members = _cvodes_members(n)
+            engine_runs, peer_runs = [], []
+            for _ in range(repeats):
+                engine_runs.append(engine_once())
+                peer_runs.append(_cvodes_once(peer_members))
+            engine = _engine_summary(n, 2, 256, engine_runs, exact)
+            peer = _cvodes_summary(peer_members, peer_runs, exact)
+            ratios = [p / e for (e, _), (p, _) in zip(engine_runs, peer_runs, strict=True)]
             row = {"members": n, "engine": engine, "cvodes_2_processes": peer,
-                   "ratio": engine["members_per_s"] / peer["members_per_s"]}  # fmt: skip
+                   "ratio": float(np.median(ratios)), "ratios": ratios}  # fmt: skip
             out["vs_members"].append(row)
             print(json.dumps(row), flush=True)
-        for workers, chunk in setups:
-            row = _sweep_rate(setup_members, workers, chunk, repeats, root, exact, not quick)
+        # The setups against each other, in alternating rounds too.
+        onces = [_engine_runs(setup_members, w, c, root, not quick) for w, c in setups]
+        runs = [[] for _ in setups]
+        for _ in range(repeats):
+            for once, done in zip(onces, runs, strict=True):
+                done.append(once())
+        for (workers, chunk), done in zip(setups, runs, strict=True):
+            row = _engine_summary(setup_members, workers, chunk, done, exact)
             out["setups"].append(row)
             print(json.dumps(row), flush=True)
     return out

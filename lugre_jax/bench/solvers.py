@@ -14,6 +14,8 @@ import numpy as np
 from .members import T1, four_param_members, median_time, sweep_config
 
 SENSITIVITY = (("v_plateau", "v_peak"), ("m", "C", "E", "sigma0"))
+ERROR_TARGET = 1e-5  # worst v(t1) error against the tight reference, issue 5
+SIDE_BY_SIDE_ROUNDS = 7
 
 
 def engine(members, settings, chunk_size, order, sensitivity=None):
@@ -66,8 +68,9 @@ def engine(members, settings, chunk_size, order, sensitivity=None):
     return run
 
 
-def solver_rows(quick: bool) -> tuple[list[dict], dict]:
-    """(rows, sensitivity cost) for `quick` (32 members, 1 repeat) or the full 1024."""
+def solver_rows(quick: bool) -> tuple[list[dict], dict | None, dict]:
+    """(rows, sensitivity cost, side by side) for `quick` (32 members, 1 repeat) or the
+    full 1024."""
     import jax
     from jax import lax
 
@@ -108,6 +111,7 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict]:
         seconds, (v, lock) = median_time(engine(members, settings, chunk, "cost"), repeats)
         record(f"lugre-jax engine {solver} rtol={tol:g}", solver, n, seconds, v,
                lockstep=lock, chunk=chunk)  # fmt: skip
+    default_run = engine(members, default, chunk, "cost")  # compiled for its row above
     seconds, (v, lock) = median_time(engine(members, default, chunk, "none"), repeats)
     record("lugre-jax engine Kvaerno3 rtol=1e-6, no ordering", "ordering off", n, seconds, v,
            lockstep=lock, chunk=chunk)  # fmt: skip
@@ -124,7 +128,7 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict]:
 
         # The sensitivity sweep's solve (plain metrics + d/d(m, C, E, sigma0) of v_plateau
         # and v_peak by forward mode) against the plain one, same members and chunks.
-        plain, _ = median_time(engine(members, default, chunk, "cost"), repeats)
+        plain, _ = median_time(default_run, repeats)
         sens, _ = median_time(engine(members, default, chunk, "cost", SENSITIVITY), repeats)
         sensitivity = {"members": n, "plain_s": plain, "sensitivity_s": sens,
                        "ratio": sens / plain, "metrics": SENSITIVITY[0],
@@ -157,16 +161,43 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict]:
             lambda tol=tol: cvodes.solve_members(members, t1=T1, rtol=tol, atol=tol), repeats
         )
         record(f"CVODES (CasADi) rtol={tol:g}, serial", "CVODES serial", n, seconds,
-               out["v_end"])  # fmt: skip
-    if not quick:
-        pool = cvodes.worker_pool(2)
-        try:
+               out["v_end"], rtol=tol)  # fmt: skip
+    # The peer for the side-by-side rounds: the fastest serial CVODES within 1e-5.
+    within = [r for r in rows if r["group"] == "CVODES serial"
+              and r["err_vs_reference_max"] <= ERROR_TARGET] or [rows[-1]]  # fmt: skip
+    peer_tol = max(within, key=lambda r: r["members_per_s"])["rtol"]
+    peers = {f"CVODES rtol={peer_tol:g}, serial": lambda: cvodes.solve_members(
+        members, t1=T1, rtol=peer_tol, atol=peer_tol)}  # fmt: skip
+    pool = None if quick else cvodes.worker_pool(2)
+    try:
+        if pool is not None:
             for tol in (1e-6, 1e-7, 1e-8):
                 seconds, out = median_time(lambda tol=tol: cvodes.solve_members_parallel(
                     members, t1=T1, rtol=tol, atol=tol, pool=pool), repeats)  # fmt: skip
                 record(f"CVODES (CasADi) rtol={tol:g}, 2 processes", "CVODES 2 processes", n,
-                       seconds, out["v_end"])  # fmt: skip
-        finally:
+                       seconds, out["v_end"], rtol=tol)  # fmt: skip
+            peers[f"CVODES rtol={peer_tol:g}, 2 processes"] = (
+                lambda: cvodes.solve_members_parallel(members, t1=T1, rtol=peer_tol,
+                                                      atol=peer_tol, pool=pool))  # fmt: skip
+        side = side_by_side(default_run, peers, rounds=1 if quick else SIDE_BY_SIDE_ROUNDS)
+    finally:
+        if pool is not None:
             pool.close()
             pool.join()
-    return rows, sensitivity
+    return rows, sensitivity, side
+
+
+def side_by_side(engine_run, peers: dict, rounds: int) -> dict:
+    """The engine at the defaults and each peer in alternating rounds (engine, peers...):
+    a change of the machine's load between rounds then weighs on all of them. Per round,
+    the peer's time ÷ the engine's (the engine's speed-up); their median and range."""
+    times = {"engine": [], **{name: [] for name in peers}}
+    for _ in range(rounds):
+        for name, fn in [("engine", engine_run), *peers.items()]:
+            times[name].append(median_time(fn, 1, warmup=False)[0])
+    speedups = {name: [p / e for p, e in zip(times[name], times["engine"], strict=True)]
+                for name in peers}  # fmt: skip
+    out = {"rounds": rounds, "seconds": times, "speedup": speedups,
+           "speedup_median": {k: float(np.median(v)) for k, v in speedups.items()}}  # fmt: skip
+    print(json.dumps({"side_by_side": out}), flush=True)
+    return out
