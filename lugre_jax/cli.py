@@ -270,7 +270,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=int,
         metavar="N",
-        help="worker processes (0: this process); overrides [execution] workers",
+        help="processes solving chunks, this one included (0: this one alone); "
+        "overrides [execution] workers",
     )
     sw.add_argument("--chunk-size", type=int, metavar="K", help="members per compiled batch")
     sw.add_argument(

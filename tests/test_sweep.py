@@ -162,9 +162,19 @@ def test_process_pool_solves_the_first_task_here_then_starts_workers():
     finally:
         pool.close()
     # The first task (on a cold cache: the compile, shared through the export) is always
-    # solved here; the rest by whoever is free.
+    # solved here; the rest by whoever is free. This process is one of the 2 workers.
     assert len(pids) == count and pids[0] == os.getpid()
-    assert pool.describe()["workers_started"] and pool.solved_here >= 1
+    described = pool.describe()
+    assert described["workers_started"] and described["workers_spawned"] == 1
+    assert pool.solved_here >= 1
+
+
+def test_process_pool_of_one_worker_that_can_solve_here_spawns_none():
+    pool = ProcessPool(1)
+    count = 3 * ProcessPool.SOLVE_HERE_MAX
+    pids = list(pool.map_unordered(_ready, range(count), local=lambda task: True))
+    pool.close()
+    assert pids == [os.getpid()] * count and not pool.describe()["workers_started"]
 
 
 def test_existing_dir_refused_without_resume(reference_sweep, small_config):
@@ -222,7 +232,7 @@ def test_resume_after_interruption(reference_sweep, small_config, tmp_path, how)
 
 def test_cli_sweep_on_workers_matches_in_process(reference_sweep, small_config, tmp_path):
     # The default executor, as a user gets it: this process compiles and exports the solve
-    # on its first chunk while 2 workers start, then they load it and take chunks too.
+    # on its first chunk while the second worker starts, then both take chunks.
     out = tmp_path / "out"
     proc = _cli("sweep", small_config.path, "--out", str(out), "--no-progress", "--no-plots",
                 "--workers", "2", "--chunk-size", "2")  # fmt: skip
@@ -230,7 +240,7 @@ def test_cli_sweep_on_workers_matches_in_process(reference_sweep, small_config, 
     assert proc.returncode == 0, stderr
     described = json.loads((out / "run.json").read_text())["executor"]
     assert described["kind"] == "process-pool" and described["workers_started"]
-    assert described["chunks_solved_in_parent"] >= 1
+    assert described["workers_spawned"] == 1 and described["chunks_solved_in_parent"] >= 1
     table = pd.read_parquet(out / "results.parquet")
     assert list(table["status"]) == list(reference_sweep.table["status"])
     # Workers and this process compile under other XLA flags and equinox settings than the

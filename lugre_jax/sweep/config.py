@@ -60,7 +60,8 @@ class Execution:
     """How the members are run: see the README for the measured defaults.
 
     - `chunk_size`: members per compiled, vmapped solve (the last chunk is padded).
-    - `workers`: worker processes; 0 solves in this process.
+    - `workers`: processes solving chunks, this one included where it can (it then
+      spawns `workers - 1`); 0 solves in this process.
     - `order`: "cost" groups members of similar predicted cost into the same chunk.
     - `retry_max_steps`: step budget of the second pass for members that hit
       `simulation.max_steps` in the first pass (0 = no retry).

@@ -108,22 +108,22 @@ def _ready(fn: Callable) -> int:
 
 
 class ProcessPool:
-    """`workers` spawned processes (JAX is not fork-safe), each solving whole chunks.
+    """`workers` processes solving whole chunks: spawned ones (JAX is not fork-safe) and,
+    where it can, this one.
 
-    A spawned worker takes 1-2 s to import JAX and load the compiled solve. Where
+    A spawned worker takes 1-3 s to import JAX and load the compiled solve. Where
     `map_unordered`'s `local(task)` says so (the compiled solve is loaded or exported
-    already, or compiling it here exports it for the workers too), this process solves
-    chunks while the workers start:
+    already, or compiling it here exports it for the workers too), this process is one of
+    the `workers` and spawns one fewer:
     - a sweep of at most `SOLVE_HERE_MAX` chunks is solved here alone and no worker is
       started, since starting them costs more than they would save;
-    - a larger one starts the workers, but gives them no chunk before this process has
-      solved its first (on a cold cache: compiled and exported the solve once, instead of
-      once per worker at the same time, which measured 2× slower on 2 cores); it keeps
-      taking chunks until every worker is up, then stops (two busy workers fill two
-      cores). Workers run at a lower priority, so the chunks that this process holds
-      finish at its full speed.
-    Each worker is fed at most `PREFETCH` chunks ahead, so none sits in a queue that a free
-    process could take.
+    - a larger one starts `workers - 1` processes, but gives them no chunk before this
+      process has solved its first (on a cold cache: compiled and exported the solve once,
+      instead of once per worker at the same time, which measured 2× slower on 2 cores);
+      then this process takes the next chunk whenever it is free, as a worker does.
+    Each spawned worker is fed at most `PREFETCH` chunks ahead, so none sits in a queue
+    that a free process could take. With `helps=False` (or no `local`), this process only
+    hands out chunks to `workers` spawned processes.
     """
 
     PREFETCH = 2
@@ -134,14 +134,16 @@ class ProcessPool:
         self.cache_dir = cache_dir
         self.helps = helps  # False: this process only hands out chunks
         self.solved_here = 0  # chunks this process solved itself
+        self.spawned = 0
         self._pool = None  # started on first need
 
-    def _start(self):
+    def _start(self, processes: int):
         if self._pool is None:
             context = multiprocessing.get_context("spawn")
             with _environment(worker_environment()):  # inherited by the spawned children
-                self._pool = context.Pool(self.workers, initializer=_init_worker,
+                self._pool = context.Pool(processes, initializer=_init_worker,
                                           initargs=(self.cache_dir,))  # fmt: skip
+            self.spawned = processes
         return self._pool
 
     def map_unordered(self, fn, tasks, local: Callable[[Any], bool] | None = None):
@@ -152,13 +154,14 @@ class ProcessPool:
             self.solved_here += 1
             return fn(todo.popleft())
 
-        if here and len(todo) <= self.SOLVE_HERE_MAX and self._pool is None:
+        spawn = self.workers - 1 if here else self.workers
+        if here and (len(todo) <= self.SOLVE_HERE_MAX or spawn == 0) and self._pool is None:
             while todo:
                 yield solve_here()
             return
-        pool = self._start()
+        pool = self._start(max(spawn, 1))
         events: queue.SimpleQueue = queue.SimpleQueue()  # (kind, value) from pool threads
-        ready = in_flight = 0
+        in_flight = 0
 
         def submit(count):
             nonlocal in_flight
@@ -168,24 +171,23 @@ class ProcessPool:
                                  error_callback=lambda e: events.put(("error", e)))  # fmt: skip
                 in_flight += 1
 
-        for _ in range(self.workers):
+        for _ in range(self.spawned):
             pool.apply_async(_ready, (fn,), callback=lambda r: events.put(("ready", r)),
                              error_callback=lambda e: events.put(("error", e)))  # fmt: skip
         if here and todo:
             yield solve_here()
         while todo or in_flight:
-            if ready < self.workers and todo and here:
-                yield solve_here()
+            if here and todo:  # this process is free: what the workers sent, then a chunk
                 try:
                     kind, value = events.get_nowait()
                 except queue.Empty:
+                    yield solve_here()
                     continue
             else:
                 kind, value = events.get()
             if kind == "error":
                 raise value
             if kind == "ready":
-                ready += 1
                 submit(self.PREFETCH)
             else:
                 in_flight -= 1
@@ -204,7 +206,7 @@ class ProcessPool:
 
     def describe(self):
         return {"kind": "process-pool", "workers": self.workers, "xla_flags": WORKER_XLA_FLAGS,
-                "workers_started": self._pool is not None,
+                "workers_started": self._pool is not None, "workers_spawned": self.spawned,
                 "chunks_solved_in_parent": self.solved_here}  # fmt: skip
 
 
