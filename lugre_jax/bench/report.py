@@ -41,7 +41,7 @@ def markdown(result: dict) -> str:
     if sens:
         lines += ["", f"**Sensitivities**: the solve with d/d({', '.join(sens['wrt'])}) of "
                   f"{' and '.join(sens['metrics'])} costs {sens['ratio']:.2f}× the plain solve "
-                  f"({sens['members']} members)."]  # fmt: skip
+                  f"({sens['members']} members{_rounds(sens.get('ratios'))})."]  # fmt: skip
     scaling = result.get("scaling")
     if scaling:
         lines += ["", "**End to end** (`run_sweep`, fresh output directory, warm cache, "
@@ -72,6 +72,12 @@ def markdown(result: dict) -> str:
                   f"{startup['simulate_cli_cold_s']:.1f} s cold and "
                   f"{startup['simulate_cli_warm_s']:.1f} s warm, from process start to exit."]
     return "\n".join(lines) + "\n"
+
+
+def _rounds(ratios) -> str:
+    if not ratios:
+        return ""
+    return f"; median of {len(ratios)} alternating rounds, {min(ratios):.2f}-{max(ratios):.2f}"
 
 
 def peer_ratios(rows: list[dict]) -> str:

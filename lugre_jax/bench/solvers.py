@@ -128,10 +128,15 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict | None, dict]:
 
         # The sensitivity sweep's solve (plain metrics + d/d(m, C, E, sigma0) of v_plateau
         # and v_peak by forward mode) against the plain one, same members and chunks.
-        plain, _ = median_time(default_run, repeats)
-        sens, _ = median_time(engine(members, default, chunk, "cost", SENSITIVITY), repeats)
-        sensitivity = {"members": n, "plain_s": plain, "sensitivity_s": sens,
-                       "ratio": sens / plain, "metrics": SENSITIVITY[0],
+        # In alternating rounds, as the peers below: the ratio is the median of the rounds'.
+        sens_run = engine(members, default, chunk, "cost", SENSITIVITY)
+        sens_run()  # its compile
+        rounds = side_by_side(default_run, {"sensitivity": sens_run}, SIDE_BY_SIDE_ROUNDS,
+                              label="sensitivity rounds")  # fmt: skip
+        sensitivity = {"members": n, "plain_s": float(np.median(rounds["seconds"]["engine"])),
+                       "sensitivity_s": float(np.median(rounds["seconds"]["sensitivity"])),
+                       "ratio": rounds["speedup_median"]["sensitivity"],
+                       "ratios": rounds["speedup"]["sensitivity"], "metrics": SENSITIVITY[0],
                        "wrt": SENSITIVITY[1]}  # fmt: skip
         print(json.dumps({"sensitivity": sensitivity}), flush=True)
 
@@ -187,7 +192,7 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict | None, dict]:
     return rows, sensitivity, side
 
 
-def side_by_side(engine_run, peers: dict, rounds: int) -> dict:
+def side_by_side(engine_run, peers: dict, rounds: int, label: str = "side_by_side") -> dict:
     """The engine at the defaults and each peer in alternating rounds (engine, peers...):
     a change of the machine's load between rounds then weighs on all of them. Per round,
     the peer's time ÷ the engine's (the engine's speed-up); their median and range."""
@@ -199,5 +204,5 @@ def side_by_side(engine_run, peers: dict, rounds: int) -> dict:
                 for name in peers}  # fmt: skip
     out = {"rounds": rounds, "seconds": times, "speedup": speedups,
            "speedup_median": {k: float(np.median(v)) for k, v in speedups.items()}}  # fmt: skip
-    print(json.dumps({"side_by_side": out}), flush=True)
+    print(json.dumps({label: out}), flush=True)
     return out
