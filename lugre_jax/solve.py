@@ -11,7 +11,7 @@ import threading
 from typing import NamedTuple
 
 import diffrax
-import diffrax._solver.runge_kutta as _runge_kutta
+import diffrax._solver.runge_kutta as _runge_kutta  # private: `_stage_tangents_by`; pinned
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -91,7 +91,8 @@ def _stage_tangents_by(linear_solver):
     optimistix whose `root_find` uses the Newton iterations' own linear solver. Only the
     derivatives change (the adjoint does not enter the primal), and they are the same
     linear systems solved another way (tested against lineax's LU). The lock keeps two
-    threads of this process from tracing under each other's swap.
+    threads of this process from tracing our solve under each other's swap; code of another
+    thread that traces a diffrax Runge-Kutta solver meanwhile would see it too.
     """
     with _STAGE_ADJOINT_LOCK:
         original = _runge_kutta.optx
