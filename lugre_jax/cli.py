@@ -347,8 +347,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         if args.command in _SOLVER_ENVIRONMENT and "jax" not in sys.modules:
             # The environment of a sweep's workers (`worker_environment`), here too: this
-            # process solves chunks while they start, and under the same XLA flags it
-            # shares their entries in the persistent compilation cache.
+            # process is one of them, and under the same XLA flags it shares their
+            # entries in the persistent compilation cache.
             from .sweep.executors import worker_environment
 
             os.environ.update(worker_environment())

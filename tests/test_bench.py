@@ -13,6 +13,8 @@ def test_bench_quick_runs_every_peer(tmp_path, capsys):
     assert {"Kvaerno3", "ordering off", "naive", "loop", "scipy Radau", "scipy BDF",
             "scipy LSODA", "CVODES serial"} <= groups  # fmt: skip
     assert result["sensitivity"] is None  # the full run only
+    steal = result["cpu_steal_fraction"]  # Linux: measured; elsewhere None
+    assert steal is None or 0 <= steal <= 1
     side = result["side_by_side"]  # one round of the engine against serial CVODES
     assert side["rounds"] == 1 and len(side["seconds"]["engine"]) == 1
     (peer,) = side["speedup"]

@@ -188,8 +188,24 @@ def test_resume_refuses_other_config(reference_sweep, small_config):
         run_sweep(other, reference_sweep.store.root, resume=True, executor=InProcess())
 
 
-def _cli(*args):
-    command = [sys.executable, "-m", "lugre_jax.cli", *args]
+# The CLI, with a pause after each chunk is saved: an interruption test then signals
+# while work remains, however fast the machine solves the small chunks (without it, a
+# fast run could finish all of them between seeing the first file and the signal).
+_SLOW_CLI = """
+import sys, time
+from lugre_jax.sweep import store
+write = store.SweepStore.write_chunk
+def slow(self, *args, **kwargs):
+    write(self, *args, **kwargs)
+    time.sleep(0.25)
+store.SweepStore.write_chunk = slow
+from lugre_jax import cli
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def _cli(*args, slow: bool = False):
+    command = [sys.executable, *(("-c", _SLOW_CLI) if slow else ("-m", "lugre_jax.cli")), *args]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)  # fmt: skip
@@ -212,7 +228,7 @@ def test_resume_after_interruption(reference_sweep, small_config, tmp_path, how)
     # Small chunks (12 of them), so the signal lands while work remains.
     args = ["sweep", small_config.path, "--out", str(out), "--no-progress", "--no-plots",
             "--chunk-size", "2"]  # fmt: skip
-    proc = _cli(*args)
+    proc = _cli(*args, slow=True)
     _wait_for_chunks(out, 1, proc)
     proc.send_signal(how)
     _, stderr = proc.communicate(timeout=60)

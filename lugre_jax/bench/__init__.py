@@ -28,6 +28,7 @@ def run_bench(out_dir: str | Path, *, quick: bool = False, readme: str | Path | 
     if sections is None:
         sections = ("solvers",) if quick else ("solvers", "scaling", "startup")
     result = {"t1": T1, "quick": quick, "rows": []}
+    cpu_before = _cpu_times()
     if "solvers" in sections:
         from .solvers import solver_rows
 
@@ -40,12 +41,33 @@ def run_bench(out_dir: str | Path, *, quick: bool = False, readme: str | Path | 
         from .startup import startup_rows
 
         result["startup"] = startup_rows(quick)
-    result.update(load_average=os.getloadavg(), **provenance())
+    result.update(load_average=os.getloadavg(), cpu_steal_fraction=_steal(cpu_before),
+                  **provenance())  # fmt: skip
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(result, indent=2) + "\n")
     render(out, readme)
     return result
+
+
+def _cpu_times() -> list[int] | None:
+    """The machine's CPU time counters (Linux's /proc/stat: user, nice, system, idle,
+    iowait, irq, softirq, steal), or None where there are none."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:9]
+        return [int(f) for f in fields] if len(fields) == 8 else None
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _steal(before: list[int] | None) -> float | None:
+    """The fraction of the CPU time since `before` that the hypervisor gave to other
+    virtual machines ("steal"): on a shared VM, what makes rows of one run disagree."""
+    after = _cpu_times()
+    if before is None or after is None:
+        return None
+    spent = [a - b for a, b in zip(after, before, strict=True)]
+    return spent[7] / sum(spent) if sum(spent) else None
 
 
 def render(out_dir: str | Path, readme: str | Path | None = None) -> dict:
