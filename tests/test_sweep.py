@@ -188,11 +188,14 @@ def test_resume_refuses_other_config(reference_sweep, small_config):
         run_sweep(other, reference_sweep.store.root, resume=True, executor=InProcess())
 
 
-# The CLI, with a pause after each chunk is saved: an interruption test then signals
-# while work remains, however fast the machine solves the small chunks (without it, a
-# fast run could finish all of them between seeing the first file and the signal).
+# The CLI as from an interactive terminal, with a pause after each chunk is saved:
+# - Ctrl-C raises KeyboardInterrupt. A child inherits an *ignored* SIGINT from its parent,
+#   and the test process may have one (seen in the full suite, not in this module alone:
+#   the sweep then ran to the end with exit status 0);
+# - the signal lands while work remains, however fast the machine solves the small chunks.
 _SLOW_CLI = """
-import sys, time
+import signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from lugre_jax.sweep import store
 write = store.SweepStore.write_chunk
 def slow(self, *args, **kwargs):
@@ -234,7 +237,7 @@ def test_resume_after_interruption(reference_sweep, small_config, tmp_path, how)
     _, stderr = proc.communicate(timeout=60)
     saved = len(list((out / "chunks").glob("*.parquet")))
     if how == signal.SIGINT:
-        assert proc.returncode == 130 and "--resume" in stderr
+        assert proc.returncode == 130 and "--resume" in stderr, stderr
     assert not (out / "results.parquet").exists()
     assert 1 <= saved < 12
     # Chunk files are whole (atomic rename): every saved one reads back.
