@@ -44,3 +44,13 @@ def median_time(fn, repeats: int, warmup: bool = True) -> tuple[float, object]:
         out = fn()
         times.append(time.perf_counter() - start)
     return float(np.median(times)), out
+
+
+def alternate(fns, rounds: int) -> list[list]:
+    """Each of `fns` once per round, in turn, for `rounds` rounds, so that a change of the
+    machine's load between rounds weighs on all of them: one list of results per function."""
+    out = [[] for _ in fns]
+    for _ in range(rounds):
+        for fn, done in zip(fns, out, strict=True):
+            done.append(fn())
+    return out

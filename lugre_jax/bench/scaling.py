@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .members import RANGES, T1, sweep_config
+from .members import RANGES, T1, alternate, sweep_config
 
 SIZES = (100, 300, 1000, 3000, 10_000)
 QUICK_SIZES = (16,)
@@ -103,10 +103,8 @@ def scaling_rows(quick: bool) -> dict:
             # between repeats weighs on both; the ratio is the median of the rounds'.
             engine_once = _engine_runs(n, 2, 256, root, warmup=not quick)
             peer_members = _cvodes_members(n)
-            engine_runs, peer_runs = [], []
-            for _ in range(repeats):
-                engine_runs.append(engine_once())
-                peer_runs.append(_cvodes_once(peer_members))
+            engine_runs, peer_runs = alternate(
+                [engine_once, lambda m=peer_members: _cvodes_once(m)], repeats)  # fmt: skip
             engine = _engine_summary(n, 2, 256, engine_runs, exact)
             peer = _cvodes_summary(peer_members, peer_runs, exact)
             ratios = [p / e for (e, _), (p, _) in zip(engine_runs, peer_runs, strict=True)]
@@ -116,10 +114,7 @@ def scaling_rows(quick: bool) -> dict:
             print(json.dumps(row), flush=True)
         # The setups against each other, in alternating rounds too.
         onces = [_engine_runs(setup_members, w, c, root, not quick) for w, c in setups]
-        runs = [[] for _ in setups]
-        for _ in range(repeats):
-            for once, done in zip(onces, runs, strict=True):
-                done.append(once())
+        runs = alternate(onces, repeats)
         for (workers, chunk), done in zip(setups, runs, strict=True):
             row = _engine_summary(setup_members, workers, chunk, done, exact)
             out["setups"].append(row)

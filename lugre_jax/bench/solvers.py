@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 
-from .members import T1, four_param_members, median_time, sweep_config
+from .members import T1, alternate, four_param_members, median_time, sweep_config
 
 SENSITIVITY = (("v_plateau", "v_peak"), ("m", "C", "E", "sigma0"))
 ERROR_TARGET = 1e-5  # worst v(t1) error against the tight reference, issue 5
@@ -196,10 +196,9 @@ def side_by_side(engine_run, peers: dict, rounds: int, label: str = "side_by_sid
     """The engine at the defaults and each peer in alternating rounds (engine, peers...):
     a change of the machine's load between rounds then weighs on all of them. Per round,
     the peer's time ÷ the engine's (the engine's speed-up); their median and range."""
-    times = {"engine": [], **{name: [] for name in peers}}
-    for _ in range(rounds):
-        for name, fn in [("engine", engine_run), *peers.items()]:
-            times[name].append(median_time(fn, 1, warmup=False)[0])
+    names, fns = ["engine", *peers], [engine_run, *peers.values()]
+    timed = [lambda fn=fn: median_time(fn, 1, warmup=False)[0] for fn in fns]
+    times = dict(zip(names, alternate(timed, rounds), strict=True))
     speedups = {name: [p / e for p, e in zip(times[name], times["engine"], strict=True)]
                 for name in peers}  # fmt: skip
     out = {"rounds": rounds, "seconds": times, "speedup": speedups,
