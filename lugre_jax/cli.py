@@ -248,7 +248,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a parameter (repeatable), e.g. --set m=90",
     )
     sim.add_argument("--t1", type=_positive_float, default=2.0, help="end time [s] (default 2)")
-    sim.add_argument("--solver", default="Kvaerno5", choices=["Kvaerno3", "Kvaerno4", "Kvaerno5"])
+    sim.add_argument(
+        "--solver",
+        default="Kvaerno5",  # settings.SOLVER_NAMES (no import here)
+        choices=["FusedKvaerno3", "Kvaerno3", "Kvaerno4", "Kvaerno5"],
+    )
     sim.add_argument("--rtol", type=_positive_float, default=1e-6)
     sim.add_argument("--atol", type=_positive_float, default=1e-6)
     sim.add_argument(

@@ -10,7 +10,7 @@ import equinox as eqx
 
 from . import friction
 
-SOLVER_NAMES = ("Kvaerno3", "Kvaerno4", "Kvaerno5")
+SOLVER_NAMES = ("FusedKvaerno3", "Kvaerno3", "Kvaerno4", "Kvaerno5")
 LINEAR_SOLVER_NAMES = ("cylinder", "small", "lu")
 
 

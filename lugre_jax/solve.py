@@ -18,12 +18,14 @@ import lineax as lx
 import optimistix as optx
 
 from . import cylinder, friction
+from .fused import FusedKvaerno3
 from .linsolve import CylinderSolve, SmallInverse
 from .params import Params
 from .settings import SolverSettings
 from .status import Status
 
 SOLVERS = {
+    "FusedKvaerno3": FusedKvaerno3,
     "Kvaerno3": diffrax.Kvaerno3,
     "Kvaerno4": diffrax.Kvaerno4,
     "Kvaerno5": diffrax.Kvaerno5,
@@ -57,8 +59,12 @@ def _stack_state(t, y, args):
 
 def _make_solver(settings: SolverSettings):
     linear_solver = LINEAR_SOLVERS[settings.linear_solver]()
+    # FusedKvaerno3 rejects a step whose two chord iterations have not converged instead
+    # of iterating on, so a looser κ saves steps there (see fused.py); diffrax's solvers
+    # keep their default, which measured the same as 0.1-0.5 for them.
+    kappa = {"kappa": 0.1} if settings.solver == "FusedKvaerno3" else {}
     root_finder = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)(
-        linear_solver=linear_solver
+        linear_solver=linear_solver, **kappa
     )
     return SOLVERS[settings.solver](root_finder=root_finder)
 

@@ -10,8 +10,10 @@ def test_bench_quick_runs_every_peer(tmp_path, capsys):
     assert cli.main(["bench", "--quick", "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "bench.json").read_text())
     groups = {row["group"] for row in result["rows"]}
-    assert {"Kvaerno3", "ordering off", "naive", "loop", "scipy Radau", "scipy BDF",
+    assert {"FusedKvaerno3", "ordering off", "naive", "loop", "scipy Radau", "scipy BDF",
             "scipy LSODA", "CVODES serial"} <= groups  # fmt: skip
+    (default,) = [row for row in result["rows"] if row.get("default")]  # the sweep defaults
+    assert default["name"] == "lugre-jax engine FusedKvaerno3 rtol=1e-06"
     assert result["sensitivity"] is None  # the full run only
     steal = result["cpu_steal_fraction"]  # Linux: measured; elsewhere None
     assert steal is None or 0 <= steal <= 1

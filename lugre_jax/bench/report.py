@@ -85,7 +85,10 @@ def _rounds(ratios) -> str:
 
 def peer_ratios(rows: list[dict]) -> str:
     """The engine at the sweep defaults against the fastest CVODES row at error ≤ 1e-5."""
-    default = next((r for r in rows if r["name"] == "lugre-jax engine Kvaerno3 rtol=1e-06"), None)
+    # Marked since the default became FusedKvaerno3; earlier runs: the Kvaerno3 row.
+    default = next((r for r in rows if r.get("default")), None) or next(
+        (r for r in rows if r["name"] == "lugre-jax engine Kvaerno3 rtol=1e-06"), None
+    )
     out = []
     for group in ("CVODES serial", "CVODES 2 processes"):
         peers = [r for r in rows if r["group"] == group and r["err_vs_reference_max"] <= 1e-5]

@@ -102,19 +102,22 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict | None, dict]:
         rows.append(row)
         print(json.dumps(row), flush=True)
 
-    default = sweep_config(n).simulation  # Kvaerno3, rtol = atol = 1e-6, n_save = 0, ...
-    variants = [("Kvaerno3", 1e-6)] if quick else [
-        (s, tol) for s in ("Kvaerno3", "Kvaerno4", "Kvaerno5") for tol in (1e-5, 1e-6, 1e-7)
+    default = sweep_config(n).simulation  # FusedKvaerno3, rtol = atol = 1e-6, n_save = 0...
+    name = f"lugre-jax engine {default.solver} rtol=1e-6"  # the variants below
+    solvers = (default.solver, "Kvaerno3", "Kvaerno4", "Kvaerno5")
+    variants = [(default.solver, default.rtol)] if quick else [
+        (s, tol) for s in solvers for tol in (1e-5, 1e-6, 1e-7)
     ]  # fmt: skip
     for solver, tol in variants:
         settings = dataclasses.replace(default, solver=solver, rtol=tol, atol=tol)
         seconds, (v, lock) = median_time(engine(members, settings, chunk, "cost"), repeats)
+        is_default = settings == default
         record(f"lugre-jax engine {solver} rtol={tol:g}", solver, n, seconds, v,
-               lockstep=lock, chunk=chunk)  # fmt: skip
+               lockstep=lock, chunk=chunk, default=is_default)  # fmt: skip
     default_run = engine(members, default, chunk, "cost")  # compiled for its row above
     seconds, (v, lock) = median_time(engine(members, default, chunk, "none"), repeats)
-    record("lugre-jax engine Kvaerno3 rtol=1e-6, no ordering", "ordering off", n, seconds, v,
-           lockstep=lock, chunk=chunk)  # fmt: skip
+    record(f"{name}, no ordering", "ordering off", n, seconds, v, lockstep=lock,
+           chunk=chunk)  # fmt: skip
     # `--quick` is a smoke test of the peers: the engine's other variants (each its own
     # compile, ~10 s) and the sensitivity solve (tested in test_linsolve.py and
     # test_sensitivity_sweep.py) are left to the full run.
@@ -123,7 +126,7 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict | None, dict]:
         for linear in ("small", "lu"):
             settings = dataclasses.replace(default, linear_solver=linear)
             seconds, (v, lock) = median_time(engine(members, settings, chunk, "cost"), repeats)
-            record(f"lugre-jax engine Kvaerno3 rtol=1e-6, linear solver '{linear}'",
+            record(f"{name}, linear solver '{linear}'",
                    "linear solver", n, seconds, v, lockstep=lock, chunk=chunk)  # fmt: skip
 
         # The sensitivity sweep's solve (plain metrics + d/d(m, C, E, sigma0) of v_plateau
@@ -149,7 +152,8 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict | None, dict]:
            out["v_plateau"])  # fmt: skip
     loop = jax.jit(lambda p: lax.map(lambda q: run_member(q, default)["v_plateau"], p))
     seconds, v = median_time(lambda: jax.block_until_ready(loop(params)), repeats)
-    record("jitted loop over members (lax.map) Kvaerno3 rtol=1e-6", "loop", n, seconds, v)
+    record(f"jitted loop over members (lax.map) {default.solver} rtol=1e-6", "loop", n,
+           seconds, v)  # fmt: skip
 
     sub = {k: x[:n_scipy] for k, x in members.items()}
     for method in ("Radau", "BDF", "LSODA"):

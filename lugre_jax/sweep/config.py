@@ -233,12 +233,13 @@ def _simulation(path, table: dict) -> SolverSettings:
         )
     # Sweep defaults, chosen by `benchmarks/` on the four-parameter ranges: Kvaerno3 at
     # rtol = atol = 1e-6 is the cheapest variant whose worst v(t1) error against a tight
-    # reference stays below 1e-5 (Kvaerno5 costs 1.8×). No uniform samples: metrics come
+    # reference stays below 1e-5 (Kvaerno5 costs 1.8×), written out as one fused step
+    # (`fused.py`: the same method, compiled in 0.6× the time). No uniform samples: metrics come
     # from the solver's steps. The first pass bounds a stuck member's cost; its budget of
     # 2048 steps (the four-parameter members need at most ~1500 at t1 = 2 s) measured 1.1×
     # the members/s of 4096, since every metric reduces over the (max_steps + 1) saved
     # steps; members that need more are retried with `retry_max_steps`.
-    kw.setdefault("solver", "Kvaerno3")
+    kw.setdefault("solver", "FusedKvaerno3")
     kw.setdefault("n_save", 0)
     kw.setdefault("max_steps", 2048)
     try:
