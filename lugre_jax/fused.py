@@ -6,8 +6,9 @@ every one of those loops is batched, and tracing the nested loops through JAX's 
 rules is most of a cold compile. Here the same method (the same tableau, predictor,
 linearization point, chord iteration and convergence test as diffrax's `Kvaerno3` with
 `VeryChord`) is written out: three implicit stages, each exactly two chord iterations,
-no inner loop at all. Measured (2026-12-12, fresh processes, alternating, chunk of 256):
-trace + compile 9.4-9.7 s against 15.4-17.0 s; a member-step 0.86× the cost.
+no inner loop at all. Measured (2026-12-12, chunks of 256, alternating): trace + compile
+9.4-9.7 s against 15.4-17.0 s (fresh processes); a batch step with the sweep's metrics
+0.6-0.75× the cost; the engine's solve of the bench's 1024 members 1.28-1.56× as fast.
 
 The one difference from diffrax: where two chord iterations have not converged, diffrax
 iterates on (up to 10 times) and this solver rejects the step instead (its error estimate
@@ -92,9 +93,10 @@ class FusedKvaerno3(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
             return jnp.stack(jax.tree.leaves(out))
 
         y0v = jnp.stack(leaves)
-        f0 = jax.lax.cond(
-            made_jump, lambda: f(t0, y0v), lambda: jnp.stack(jax.tree.leaves(solver_state))
-        )
+        # First same as last, except after a jump of the solution (jump_ts; none in our
+        # solves). A select, not `lax.cond`: a conditional in the loop body made XLA copy
+        # the saved-steps buffers each step (2× the cost of a step, measured).
+        f0 = jnp.where(made_jump, f(t0, y0v), jnp.stack(jax.tree.leaves(solver_state)))
         h = t1 - t0
         # Linearized once per step at the first implicit stage's predictor, as diffrax.
         jac = jax.jacfwd(lambda y: f(t0 + _C[0] * h, y))(y0v + 2 * _G * h * f0)
