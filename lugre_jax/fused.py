@@ -16,8 +16,8 @@ iterates on (up to 10 times) and this solver rejects the step instead (its error
 is set to infinity, so the step-size controller retries with a smaller step, as diffrax
 does when its root find fails). With diffrax's κ = 0.01 that cost 4% more steps than
 diffrax on the bench's 1024 members (609 against 583 on average); `solve.py` gives this
-solver κ = 0.1 (Hairer & Wanner's range is 0.01-0.1): 563 steps, the same worst plateau
-error (5.3e-6 against 5.1e-6 for diffrax's Kvaerno3).
+solver κ = 0.1 (Hairer & Wanner's range is 0.01-0.1): 551 steps, the same worst plateau
+error (5.1e-6). `python -m benchmarks.fused_vs_diffrax` measures both side by side.
 
 Derivatives: the Newton matrix is a constant of the step (`stop_gradient`), so a tangent
 goes through the same two chord iterations as the state, converging to the stage's
@@ -30,6 +30,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 import diffrax
+import diffrax._solver.kvaerno3 as _kvaerno3  # private: the tableau; diffrax is pinned
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -37,22 +38,16 @@ import numpy as np
 import optimistix as optx
 from diffrax._local_interpolation import ThirdOrderHermitePolynomialInterpolation
 
-# Kvaerno (2004) 3/2, as in diffrax's kvaerno3.py: γ, the stages' lower triangle, the
-# predictors of the implicit stages (from the earlier stages' f) and the error weights.
-_G = 0.43586652150
-_A = (
-    (_G,),
-    ((-4 * _G**2 + 6 * _G - 1) / (4 * _G), (-2 * _G + 1) / (4 * _G)),
-    (
-        (6 * _G - 1) / (12 * _G),
-        -1 / ((24 * _G - 12) * _G),
-        (-6 * _G**2 + 6 * _G - 1) / (6 * _G - 3),
-    ),
-)
-_PREDICT = ((1.0,), (1.0 - 1 / (2 * _G), 1 / (2 * _G)), (_A[1][0], _A[1][1], _G))
-_C = (2 * _G, 1.0, 1.0)
-_B_SOL = _A[2] + (_G,)  # stiffly accurate: y1 is the last stage's state
-_B_ERROR = (_A[2][0] - _A[1][0], _A[2][1] - _A[1][1], _A[2][2] - _G, _G)
+# Kvaerno (2004) 3/2: diffrax's own tableau (so the method cannot drift from its Kvaerno3):
+# the implicit stages' rows, their predictors (from the earlier stages' f), γ, the times
+# and the solution and error weights.
+_TABLEAU = _kvaerno3._kvaerno3_tableau
+_A = tuple(tuple(float(a) for a in row) for row in _TABLEAU.a_lower)
+_PREDICT = tuple(tuple(float(a) for a in row) for row in _TABLEAU.a_predictor)
+_G = float(_TABLEAU.a_diagonal[1])
+_C = tuple(float(c) for c in _TABLEAU.c)
+_B_SOL = tuple(float(b) for b in _TABLEAU.b_sol)  # stiffly accurate: the last stage's state
+_B_ERROR = tuple(float(b) for b in _TABLEAU.b_error)
 _CHORD_ITERATIONS = 2
 _RESOLUTION = 10 ** (2 - np.finfo(np.float64).precision)  # as VeryChord's `_small`
 
