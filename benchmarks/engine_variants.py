@@ -41,8 +41,8 @@ def main(argv=None) -> int:
 
     runtime.configure()
     import lugre_jax as lj
-    from lugre_jax.batch import run_batch, stack
     from lugre_jax.peers import cvodes
+    from lugre_jax.solver.batch import run_batch, stack
     from lugre_jax.sweep import load_config, members
     from lugre_jax.sweep.chunks import plan
 

@@ -32,9 +32,9 @@ from lugre_jax import runtime
 runtime.configure()
 import dataclasses
 from lugre_jax.bench.members import sweep_config
-from lugre_jax.compiled import _columns
-from lugre_jax.member import run_member
-from lugre_jax.params import Params
+from lugre_jax.solver.compiled import _columns
+from lugre_jax.solver.member import run_member
+from lugre_jax.model.params import Params
 import jax
 settings = dataclasses.replace(sweep_config(256).simulation, solver={solver!r})
 start = time.perf_counter()

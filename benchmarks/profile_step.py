@@ -50,11 +50,11 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import lineax as lx
 
-    from lugre_jax import cylinder
-    from lugre_jax.batch import stack
-    from lugre_jax.linsolve import CylinderSolve, small_inverse
-    from lugre_jax.params import Params
-    from lugre_jax.solve import SolverSettings, solve
+    from lugre_jax.model import cylinder
+    from lugre_jax.model.params import Params
+    from lugre_jax.solver.batch import stack
+    from lugre_jax.solver.linsolve import CylinderSolve, small_inverse
+    from lugre_jax.solver.solve import SolverSettings, solve
 
     n = args.members
     settings = SolverSettings(t1=1.5, solver="Kvaerno3", n_save=0, max_steps=4096,
@@ -115,7 +115,7 @@ def main(argv=None) -> int:
 
         import diffrax
 
-        from lugre_jax.solve import _make_solver
+        from lugre_jax.solver.solve import _make_solver
 
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(rates), _make_solver(settings), 0.0, settings.t1, None,

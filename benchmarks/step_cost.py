@@ -31,10 +31,10 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import lineax as lx
 
-    from lugre_jax import cylinder
-    from lugre_jax.batch import stack
-    from lugre_jax.linsolve import SmallInverse
-    from lugre_jax.solve import SOLVERS
+    from lugre_jax.model import cylinder
+    from lugre_jax.solver.batch import stack
+    from lugre_jax.solver.linsolve import SmallInverse
+    from lugre_jax.solver.solve import SOLVERS
 
     params = stack({"m": np.full(args.members, 82.0)})
 

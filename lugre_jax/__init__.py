@@ -17,16 +17,16 @@ from ._lazy import lazy_getattr
 __version__ = "0.1.0"
 
 _PUBLIC = {
-    "PARAM_NAMES": "params",
-    "ParameterError": "params",
-    "Params": "params",
-    "SimulationResult": "member",
-    "run_member": "member",
-    "simulate": "member",  # the module is not `simulate.py`: importing it would shadow this
-    "SolverSettings": "settings",
-    "Status": "status",
-    "SteadyState": "steady",
-    "steady_state": "steady",
+    "PARAM_NAMES": "model.params",
+    "ParameterError": "model.params",
+    "Params": "model.params",
+    "SimulationResult": "solver.member",
+    "run_member": "solver.member",
+    "simulate": "solver.member",
+    "SolverSettings": "solver.settings",
+    "Status": "solver.status",
+    "SteadyState": "model.steady",
+    "steady_state": "model.steady",
 }
 
 __all__ = [  # noqa: RUF022 - grouped as in _PUBLIC
@@ -44,8 +44,8 @@ def __dir__():
 
 
 if TYPE_CHECKING:
-    from .member import SimulationResult, run_member, simulate
-    from .params import PARAM_NAMES, ParameterError, Params
-    from .settings import SolverSettings
-    from .status import Status
-    from .steady import SteadyState, steady_state
+    from .model.params import PARAM_NAMES, ParameterError, Params
+    from .model.steady import SteadyState, steady_state
+    from .solver.member import SimulationResult, run_member, simulate
+    from .solver.settings import SolverSettings
+    from .solver.status import Status

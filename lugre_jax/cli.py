@@ -22,7 +22,7 @@ class UsageError(Exception):
 
 
 def _params_from_sets(assignments: Sequence[str]):
-    from .params import Params, parse_assignment
+    from .model.params import Params, parse_assignment
 
     values = dict(parse_assignment(text) for text in assignments)
     return Params.from_mapping(values)
@@ -35,8 +35,8 @@ def _json_safe(value):
 
 
 def cmd_simulate(args) -> int:
-    from .friction import passivity_warning
-    from .member import simulate
+    from .model.friction import passivity_warning
+    from .solver.member import simulate
 
     params = _params_from_sets(args.set)
     if args.friction == "lugre" and (warning := passivity_warning(params)):
@@ -82,8 +82,8 @@ def cmd_steady(args) -> int:
     import jax
     import jax.numpy as jnp
 
-    from .params import ALL_NAMES, PARAM_NAMES, UNITS
-    from .steady import elasticities, steady_state
+    from .model.params import ALL_NAMES, PARAM_NAMES, UNITS
+    from .model.steady import elasticities, steady_state
 
     params = _params_from_sets(args.set)
     state = steady_state(params)
@@ -112,7 +112,7 @@ def cmd_steady(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .report import write_report
+    from .studies.report import write_report
 
     try:
         path = write_report(args.dir)
@@ -123,7 +123,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_design(args) -> int:
-    from .design import load_design, run_design
+    from .studies.design import load_design, run_design
 
     result = run_design(load_design(args.config), args.out)
     fitted = ", ".join(f"{k} = {v:.6g}" for k, v in result["fitted"].items())
@@ -133,7 +133,7 @@ def cmd_design(args) -> int:
 
 
 def cmd_classic(args) -> int:
-    from . import classic
+    from .experiments import classic
 
     summary = classic.run(args.name, args.out)
     print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, list | dict)},
@@ -143,7 +143,7 @@ def cmd_classic(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .compare import compare
+    from .experiments.compare import compare
 
     table = compare(args.out, _params_from_sets(args.set))
     print(table.to_string(index=False))
@@ -174,7 +174,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
+    from .experiments.reproduce import reproduce
 
     summary = reproduce(args.out)
     plateau = 1e3 * summary["table1_steady_plateau_m_per_s"]
@@ -333,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _usage_errors() -> tuple[type[BaseException], ...]:
     """Errors reported as one line with exit code 2 (imported only when one is raised)."""
-    from .params import ParameterError
+    from .model.params import ParameterError
     from .sweep.dask_executor import SchedulerError
     from .sweep.store import StoreError
 

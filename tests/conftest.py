@@ -8,7 +8,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from lugre_jax import Params, SolverSettings  # noqa: E402
-from lugre_jax.batch import run_batch, stack  # noqa: E402
+from lugre_jax.solver.batch import run_batch, stack  # noqa: E402
 
 # A spread of members over every parameter that moves the plateau, within ranges where the
 # transient has died out well before t1 = 2 s (low E and heavy loads settle slowest).

@@ -10,7 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from lugre_jax import classic
+from lugre_jax.experiments import classic
 
 P = classic.STANDARD
 ZS = P.Fs / P.sigma0  # the largest steady bristle deflection [m]

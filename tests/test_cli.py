@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 
 import lugre_jax as lj
-from lugre_jax import cli, paper
+from lugre_jax import cli
+from lugre_jax.experiments import paper
 
 
 def test_simulate_json_round_trip(capsys):

@@ -7,9 +7,9 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
-from lugre_jax.batch import stack
-from lugre_jax.friction import MODELS
-from lugre_jax.sensitivity import run_batch_with_jacobian
+from lugre_jax.model.friction import MODELS
+from lugre_jax.solver.batch import stack
+from lugre_jax.solver.sensitivity import run_batch_with_jacobian
 
 
 @pytest.mark.parametrize("name", sorted(MODELS))

@@ -6,7 +6,7 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
-from lugre_jax.design import load_design, run_design
+from lugre_jax.studies.design import load_design, run_design
 
 GATES = [[0.02, 0.05], [0.05, 0.08]]
 C_TRUE = 0.36e-6

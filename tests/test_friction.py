@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import lugre_jax as lj
-from lugre_jax import cylinder, friction
+from lugre_jax.model import cylinder, friction
 
 CANUDAS_1995 = friction.FrictionParams()  # the standard set of the 1995 paper
 # Velocities through zero (inside the regularization width too) and up to gross sliding.

@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 
 import lugre_jax as lj
-from lugre_jax import cylinder, solve
-from lugre_jax.batch import run_batch, stack
-from lugre_jax.fused import FusedKvaerno3
-from lugre_jax.linsolve import CylinderSolve
-from lugre_jax.params import Params
-from lugre_jax.sensitivity import run_batch_with_jacobian
-from lugre_jax.steady import elasticities
+from lugre_jax.model import cylinder
+from lugre_jax.model.params import Params
+from lugre_jax.model.steady import elasticities
+from lugre_jax.solver import solve
+from lugre_jax.solver.batch import run_batch, stack
+from lugre_jax.solver.fused import FusedKvaerno3
+from lugre_jax.solver.linsolve import CylinderSolve
+from lugre_jax.solver.sensitivity import run_batch_with_jacobian
 
 Y0 = tuple(jnp.asarray(v) for v in (0.05, 0.5, 0.9, 0.8))  # scaled, mid-transient
 

@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 import lugre_jax as lj
-from lugre_jax import cylinder, solve
-from lugre_jax.batch import stack
-from lugre_jax.linsolve import CylinderSolve
-from lugre_jax.params import PARAM_NAMES, Params
-from lugre_jax.sensitivity import run_batch_with_jacobian
-from lugre_jax.steady import elasticities
+from lugre_jax.model import cylinder
+from lugre_jax.model.params import PARAM_NAMES, Params
+from lugre_jax.model.steady import elasticities
+from lugre_jax.solver import solve
+from lugre_jax.solver.batch import stack
+from lugre_jax.solver.linsolve import CylinderSolve
+from lugre_jax.solver.sensitivity import run_batch_with_jacobian
 
 ABSENT_FROM_STEADY_STATE = ("E", "sigma0", "sigma1", "V0")
 METRICS = ("v_plateau", "v_peak", "p2_peak", "t_gate0")
@@ -51,7 +52,7 @@ def test_plateau_elasticity_matches_implicit_function_theorem(jacobian, name):
 @pytest.mark.parametrize("name", ["m", "C", "E", "sigma0", "Fs"])
 def test_transient_derivatives_match_central_differences(jacobian, name):
     params, out = jacobian
-    from lugre_jax.batch import run_batch
+    from lugre_jax.solver.batch import run_batch
 
     base = np.asarray(getattr(params, name))
     h = 1e-4 * base

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from conftest import spread_members
 
-from lugre_jax import cylinder, friction
-from lugre_jax.batch import run_batch
-from lugre_jax.linsolve import _ZEROS, CylinderSolve, SmallInverse
-from lugre_jax.params import Params
-from lugre_jax.solve import SolverSettings
+from lugre_jax.model import cylinder, friction
+from lugre_jax.model.params import Params
+from lugre_jax.solver.batch import run_batch
+from lugre_jax.solver.linsolve import _ZEROS, CylinderSolve, SmallInverse
+from lugre_jax.solver.solve import SolverSettings
 
 
 def _jacobian(p, y, model):

@@ -64,7 +64,7 @@ def test_sensitivity_columns_for_every_member(global_sweep):
     assert table["e_v_plateau_E"].abs().max() < 1e-4
     assert table["e_v_plateau_sigma0"].abs().max() < 1e-4
     # And it matches the exact derivative of the steady state member by member.
-    from lugre_jax.steady import elasticities
+    from lugre_jax.model.steady import elasticities
 
     for row in table.head(4).itertuples():
         p = lj.Params(m=row.m, C=row.C, E=row.E, sigma0=row.sigma0)
@@ -80,8 +80,8 @@ def _reference_indices(config, base_samples: int):
     import jax
     from SALib.analyze import sobol as salib_sobol
 
-    from lugre_jax.batch import stack
-    from lugre_jax.steady import steady_state
+    from lugre_jax.model.steady import steady_state
+    from lugre_jax.solver.batch import stack
     from lugre_jax.sweep import members
     from lugre_jax.sweep.sampling import salib_problem
 

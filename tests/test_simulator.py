@@ -7,10 +7,10 @@ import pytest
 from scipy.optimize import minimize_scalar
 
 import lugre_jax as lj
-from lugre_jax import cylinder
-from lugre_jax.batch import run_batch, stack
-from lugre_jax.reference import solve_reference
-from lugre_jax.steady import steady_state
+from lugre_jax.model import cylinder
+from lugre_jax.model.reference import solve_reference
+from lugre_jax.model.steady import steady_state
+from lugre_jax.solver.batch import run_batch, stack
 
 
 def test_plateau_matches_steady_state(spread_batch):

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import lugre_jax as lj
-from lugre_jax import paper
-from lugre_jax.params import PARAM_NAMES
-from lugre_jax.steady import elasticities, residual, steady_state
+from lugre_jax.experiments import paper
+from lugre_jax.model.params import PARAM_NAMES
+from lugre_jax.model.steady import elasticities, residual, steady_state
 
 IN_STEADY_STATE = ("m", "m0", "C", "Fs", "Fc", "vs", "n", "sigma2", "A2", "g")
 ABSENT = ("E", "sigma0", "sigma1", "V0")

@@ -328,7 +328,7 @@ def test_shipped_configs_load():
     assert sizes["paper_table1.toml"] == 1
     assert all(n > 0 for n in sizes.values())
     # The design studies load with their own reader.
-    from lugre_jax.design import load_design
+    from lugre_jax.studies.design import load_design
 
     assert load_design(root / "calibrate_paper.toml").fit == ("C",)
     assert load_design(root / "design_target.toml").adjust == "C"

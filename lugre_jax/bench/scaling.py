@@ -83,8 +83,8 @@ def _cvodes_summary(members, runs, exact) -> dict:
 def scaling_rows(quick: bool) -> dict:
     import jax
 
-    from ..batch import stack
-    from ..steady import steady_state
+    from ..model.steady import steady_state
+    from ..solver.batch import stack
 
     solve_exact = jax.jit(jax.vmap(lambda p: steady_state(p).v))
 

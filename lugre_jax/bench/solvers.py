@@ -26,8 +26,8 @@ def engine(members, settings, chunk_size, order, sensitivity=None):
     """
     import pandas as pd
 
-    from ..params import Params
-    from ..status import Status
+    from ..model.params import Params
+    from ..solver.status import Status
     from ..sweep.chunks import plan
     from ..sweep.engine import RETRY_CHUNK_SIZE
 
@@ -40,8 +40,8 @@ def engine(members, settings, chunk_size, order, sensitivity=None):
     )
 
     def solve(chunk_list, solver_settings, size, v, steps):
-        from ..batch import stack
-        from ..compiled import batch_solver
+        from ..solver.batch import stack
+        from ..solver.compiled import batch_solver
 
         solver = batch_solver(solver_settings, size, sensitivity)
         lock, stuck = 0.0, []
@@ -74,12 +74,12 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict | None, dict]:
     import jax
     from jax import lax
 
-    from ..batch import run_batch, stack
-    from ..member import run_member
-    from ..params import Params
+    from ..model.params import Params
+    from ..model.reference import solve_reference
+    from ..model.steady import steady_state
     from ..peers import cvodes
-    from ..reference import solve_reference
-    from ..steady import steady_state
+    from ..solver.batch import run_batch, stack
+    from ..solver.member import run_member
 
     n = 32 if quick else 1024
     n_scipy = 2 if quick else 32

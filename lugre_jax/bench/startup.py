@@ -22,9 +22,9 @@ t0 = time.perf_counter()
 from lugre_jax import runtime
 runtime.configure()
 import jax
-from lugre_jax.batch import stack
+from lugre_jax.solver.batch import stack
 from lugre_jax.bench.members import four_param_members, sweep_config
-from lugre_jax.compiled import batch_solver
+from lugre_jax.solver.compiled import batch_solver
 settings, size = sweep_config({size}).simulation, {size}
 batch = stack(four_param_members(size)).as_dict()
 t_import = time.perf_counter()

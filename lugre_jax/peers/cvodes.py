@@ -24,7 +24,7 @@ that is the same ODE, and a scalar abstol on s is exactly `atol·scale` on y (rt
 scale-invariant).
 
 Importing this module imports neither JAX nor scipy.stats (the defaults are read from
-`lugre_jax.params`, and the sampler built, only when needed), which keeps the start-up of
+`lugre_jax.model.params`, and the sampler built, only when needed), which keeps the start-up of
 spawned worker processes short.
 """
 
@@ -59,14 +59,14 @@ MAX_NUM_STEPS = 100_000
 
 @functools.cache
 def default_params() -> dict[str, float]:
-    """Table 1 of the paper, from `lugre_jax.params.Params` (imported here, not at module level,
-    because it pulls in JAX)."""
-    from lugre_jax.params import Params
+    """Table 1 of the paper, from `lugre_jax.model.params.Params` (imported here, not at
+    module level, because it pulls in JAX)."""
+    from lugre_jax.model.params import Params
 
     defaults = {name: float(value) for name, value in Params().as_dict().items()}
     missing = set(NAMES) - set(defaults)
     if missing:
-        raise RuntimeError(f"lugre_jax.params.Params lacks parameters {sorted(missing)}")
+        raise RuntimeError(f"lugre_jax.model.params.Params lacks parameters {sorted(missing)}")
     return {name: defaults[name] for name in NAMES}
 
 

@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 import pandas as pd
 
-from ..params import Params
+from ..model.params import Params
 
 
 @dataclasses.dataclass(frozen=True)

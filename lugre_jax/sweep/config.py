@@ -15,8 +15,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from ..params import ALL_NAMES, ParameterError, Params, suggest
-from ..settings import SOLVER_NAMES, SolverSettings
+from ..model.params import ALL_NAMES, ParameterError, Params, suggest
+from ..solver.settings import SOLVER_NAMES, SolverSettings
 
 METHODS = ("grid", "random", "lhs", "sobol", "table")
 SCALES = ("linear", "log")
@@ -217,7 +217,7 @@ def _simulation(path, table: dict) -> SolverSettings:
     if "solver" in table:
         kw["solver"] = _choice(path, "simulation.solver", table["solver"], SOLVER_NAMES)
     if "friction" in table:
-        from ..friction import MODELS
+        from ..model.friction import MODELS
 
         kw["friction"] = _choice(path, "simulation.friction", table["friction"], tuple(MODELS))
     if "gates" in table:
@@ -262,7 +262,7 @@ def _execution(path, table: dict) -> Execution:
 
 
 def _sensitivity(path, table: dict, settings: SolverSettings, method: str, varied, table_file):
-    from ..metrics import metric_names
+    from ..solver.metrics import metric_names
 
     _check_keys(path, "sensitivity.", table, _SENSITIVITY_KEYS)
     allowed = tuple(m for m in metric_names(settings) if m not in ("settled", "t_end"))

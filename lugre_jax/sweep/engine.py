@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import metrics as metrics_mod
-from ..sensitivity import derivative_name, elasticity_name
-from ..status import Status, labels
+from ..solver import metrics as metrics_mod
+from ..solver.sensitivity import derivative_name, elasticity_name
+from ..solver.status import Status, labels
 from . import chunks as chunks_mod
 from . import sampling
 from .config import SweepConfig
@@ -189,7 +189,7 @@ def run_sweep(
         **provenance(),
     }
     if sens is not None and sens.global_method:
-        from ..global_sensitivity import analyse
+        from ..studies.global_sensitivity import analyse
 
         atomic_write_json(store.root / "global_sensitivity.json", analyse(table, config))
     store.write_run(run)

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 from scipy.stats import qmc
 
-from ..params import ALL_NAMES, physical_problems, suggest
+from ..model.params import ALL_NAMES, physical_problems, suggest
 from .config import ConfigError, ParamSpec, SweepConfig
 
 

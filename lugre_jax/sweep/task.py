@@ -7,10 +7,10 @@ import time
 
 import numpy as np
 
-from ..batch import stack
-from ..params import Params
-from ..settings import SolverSettings
-from ..status import Status
+from ..model.params import Params
+from ..solver.batch import stack
+from ..solver.settings import SolverSettings
+from ..solver.status import Status
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +51,7 @@ def worth_solving_here(task: ChunkTask) -> bool:
     its compiled solve is loaded here already, or this process exports what it compiles
     (then the workers load that instead of each compiling its own, and a solve exported
     before is only loaded here)."""
-    from ..compiled import batch_solver_loaded, exportable
+    from ..solver.compiled import batch_solver_loaded, exportable
 
     return exportable() or batch_solver_loaded(task.settings, task.size, task.sensitivity)
 
@@ -59,7 +59,7 @@ def worth_solving_here(task: ChunkTask) -> bool:
 def _solve_rows(task: ChunkTask, base: Params, rows: np.ndarray) -> dict[str, np.ndarray]:
     import jax
 
-    from ..compiled import batch_solver
+    from ..solver.compiled import batch_solver
 
     count = len(rows)
     pad = task.size - count
@@ -83,7 +83,7 @@ def _solve_rows(task: ChunkTask, base: Params, rows: np.ndarray) -> dict[str, np
 def _failed_row(task: ChunkTask, base: Params) -> dict[str, np.ndarray]:
     import jax
 
-    from ..compiled import batch_solver
+    from ..solver.compiled import batch_solver
 
     # The shape of a row, from a member known to be solvable (Table 1 with the base).
     probe = stack({k: np.repeat(np.asarray([getattr(base, k)]), task.size)

@@ -6,10 +6,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import friction, plots
-from .member import simulate
-from .params import Params
-from .steady import steady_state
+from .. import plots
+from ..model import friction
+from ..model.params import Params
+from ..model.steady import steady_state
+from ..solver.member import simulate
 
 
 def compare(out_dir: str | Path, params: Params | None = None, t1: float = 2.0) -> pd.DataFrame:

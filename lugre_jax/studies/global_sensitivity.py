@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .sensitivity import derivative_name
+from ..solver.sensitivity import derivative_name
 
 
 def sobol_indices(table: pd.DataFrame, config, metric: str) -> dict:
@@ -20,7 +20,7 @@ def sobol_indices(table: pd.DataFrame, config, metric: str) -> dict:
     """
     from SALib.analyze import sobol as salib_sobol
 
-    from .sweep.sampling import salib_problem
+    from ..sweep.sampling import salib_problem
 
     y = table.sort_values("member")[metric].to_numpy(dtype=float)
     failed = int(np.isnan(y).sum())

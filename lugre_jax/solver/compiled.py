@@ -24,13 +24,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .params import ALL_NAMES, Params
-from .runtime import default_cache_dir
+from ..model.params import ALL_NAMES, Params
+from ..runtime import default_cache_dir
 
 
 @functools.cache
 def _source_digest() -> str:
-    root = Path(__file__).resolve().parent
+    root = Path(__file__).resolve().parents[1]  # the whole package
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         digest.update(path.read_bytes())

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import plots
-from .sensitivity import elasticity_name
+from .. import plots
+from ..solver.sensitivity import elasticity_name
 
 
 def _elasticity_summary(table: pd.DataFrame, metric: str, wrt) -> pd.DataFrame:

@@ -25,11 +25,11 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .member import run_member
-from .params import ALL_NAMES, Params, suggest
-from .settings import SolverSettings
-from .steady import steady_velocity
-from .sweep.config import (
+from ..model.params import ALL_NAMES, Params, suggest
+from ..model.steady import steady_velocity
+from ..solver.member import run_member
+from ..solver.settings import SolverSettings
+from ..sweep.config import (
     ConfigError,
     _check_keys,
     _choice,
@@ -335,8 +335,8 @@ def run_design(config: DesignConfig, out_dir: str | Path) -> dict[str, Any]:
 
 
 def _plots(config: DesignConfig, result: dict[str, Any], out: Path) -> None:
-    from . import plots
-    from .member import simulate
+    from .. import plots
+    from ..solver.member import simulate
 
     base = Params.from_mapping(config.base)
     fitted = base.replace(**result["fitted"])

@@ -13,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .params import Params
-from .steady import steady_velocity
+from ..model.params import Params
+from ..model.steady import steady_velocity
 
 REPORTED_PLATEAU = 0.061  # m/s, Fig. 7 and Section 3
 REPORTED_RIPPLE = 0.05  # m/s², Fig. 6

@@ -17,10 +17,10 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
-from . import cylinder, friction
+from ..model import cylinder, friction
+from ..model.params import Params
 from .fused import FusedKvaerno3
 from .linsolve import CylinderSolve, SmallInverse
-from .params import Params
 from .settings import SolverSettings
 from .status import Status
 

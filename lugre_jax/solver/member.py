@@ -7,8 +7,8 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
+from ..model.params import Params
 from . import metrics as metrics_mod
-from .params import Params
 from .settings import SolverSettings
 from .status import labels
 

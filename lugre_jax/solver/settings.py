@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import equinox as eqx
 
-from . import friction
+from ..model import friction
 
 SOLVER_NAMES = ("FusedKvaerno3", "Kvaerno3", "Kvaerno4", "Kvaerno5")
 LINEAR_SOLVER_NAMES = ("cylinder", "small", "lu")

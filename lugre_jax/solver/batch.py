@@ -8,8 +8,8 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from ..model.params import ALL_NAMES, Params, check_name
 from .member import run_member
-from .params import ALL_NAMES, Params, check_name
 from .settings import SolverSettings
 
 

@@ -17,8 +17,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ..model.params import Params
 from .member import run_member
-from .params import Params
 from .settings import SolverSettings
 
 

@@ -36,8 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .friction import FrictionParams, LuGre, stribeck
-from .linsolve import SmallInverse
+from ..model.friction import FrictionParams, LuGre, stribeck
+from ..solver.linsolve import SmallInverse
 
 EXPERIMENTS: tuple[str, ...] = ("stick-slip", "presliding", "lag", "breakaway")
 

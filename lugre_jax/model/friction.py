@@ -44,7 +44,7 @@ class FrictionParams(eqx.Module):
     """Friction parameters alone (SI units), for experiments without the cylinder.
 
     Defaults are the standard set of Canudas de Wit, Olsson, Åström and Lischinsky (IEEE TAC
-    1995); `v_reg` is ours (see `lugre_jax.classic`). Checked at construction.
+    1995); `v_reg` is ours (see `lugre_jax.experiments.classic`). Checked at construction.
     """
 
     sigma0: Any = 1e5

@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import paper, plots
-from .member import simulate
-from .params import Params
-from .steady import steady_state
+from .. import plots
+from ..model.params import Params
+from ..model.steady import steady_state
+from ..solver.member import simulate
+from . import paper
 
 T1 = 4.5  # s: long enough to pass the last pair of gates (180 mm); ends at end of stroke
 T1_PLATEAU = 2.0  # s: the plateau is read here, as in `simulate`

@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING
 import jax
 import jax.numpy as jnp
 
-from . import cylinder, friction
-from .params import Params
+from ..model import cylinder, friction
+from ..model.params import Params
 from .settings import SolverSettings
 from .status import Status
 
