@@ -1,4 +1,8 @@
-"""The `lugre-jax` command: a thin layer over the Python API."""
+"""lugre-jax: simulate a hydraulic cylinder with LuGre friction, one member or sweeps of
+thousands, with sensitivities of every output to every parameter.
+
+Each command imports only what it needs, so `--help` and bad input answer at once.
+"""
 
 from __future__ import annotations
 
@@ -10,11 +14,15 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from . import __version__
+
 EXIT_USAGE = 2
-# Commands whose solves run with equinox's runtime checks turned into NaN (each member
-# reports its own status instead), which also lets their traces be exported and loaded
-# by the next process (`compiled.py`). Equinox reads EQX_ON_ERROR once, at import.
-_SOLVER_ENVIRONMENT = {"simulate", "sweep", "bench"}
+EXIT_FAILED = 1
+# Commands that solve in this process: equinox's runtime checks become NaN (each member
+# reports its own status) and traces can be exported for the next process (`compiled.py`);
+# equinox reads EQX_ON_ERROR once, at import, so it is set before anything imports it.
+_SOLVER_ENVIRONMENT = {"simulate", "steady", "sweep", "bench", "design", "reproduce",
+                       "compare", "classic"}  # fmt: skip
 
 
 class UsageError(Exception):
@@ -41,14 +49,8 @@ def cmd_simulate(args) -> int:
     params = _params_from_sets(args.set)
     if args.friction == "lugre" and (warning := passivity_warning(params)):
         print(f"lugre-jax: warning: {warning}", file=sys.stderr)
-    result = simulate(
-        params,
-        t1=args.t1,
-        solver=args.solver,
-        rtol=args.rtol,
-        atol=args.atol,
-        friction=args.friction,
-    )
+    result = simulate(params, t1=args.t1, solver=args.solver, rtol=args.rtol, atol=args.atol,
+                      friction=args.friction)  # fmt: skip
     if args.out:
         _write_trajectory_csv(result.trajectory, Path(args.out))
     if args.plot:
@@ -60,11 +62,8 @@ def cmd_simulate(args) -> int:
     else:
         width = max(map(len, result.metrics))
         for key, value in result.metrics.items():
-            print(
-                f"{key:<{width}}  {value:.6g}"
-                if isinstance(value, float)
-                else f"{key:<{width}}  {value}"
-            )
+            text = f"{value:.6g}" if isinstance(value, float) else f"{value}"
+            print(f"{key:<{width}}  {text}")
     return 0
 
 
@@ -79,35 +78,39 @@ def _write_trajectory_csv(trajectory, path: Path) -> None:
 
 
 def cmd_steady(args) -> int:
-    import jax
-    import jax.numpy as jnp
+    from .model.names import (
+        ALL_NAMES,
+        DEFAULTS,
+        PARAM_NAMES,
+        UNITS,
+        ParameterError,
+        parse_assignment,
+        physical_problems,
+    )  # fmt: skip
+    from .model.steady import steady_summary
 
-    from .model.params import ALL_NAMES, PARAM_NAMES, UNITS
-    from .model.steady import elasticities, steady_state
-
-    params = _params_from_sets(args.set)
-    state = steady_state(params)
-    if not bool(state.converged):
+    values = {**DEFAULTS, **dict(parse_assignment(text) for text in args.set)}
+    if problems := physical_problems(values):
+        raise ParameterError(problems[0])
+    names = ALL_NAMES if args.all else PARAM_NAMES
+    out = steady_summary(values, tuple(names))
+    if not out["converged"]:
         print("no sliding steady state: the load does not overcome Coulomb friction "
               "((m0 + m)·g <= Fc)")  # fmt: skip
         return 1
-    names = ALL_NAMES if args.all else PARAM_NAMES
-    exact = elasticities(jax.tree.map(jnp.asarray, params), names)
-    values = {"v_plateau": float(state.v), "p2_plateau": float(state.p2),
-              "F_plateau": float(state.friction), "z_plateau": float(state.z),
-              "elasticities": {k: float(v) for k, v in exact.items()}}  # fmt: skip
+    out.pop("converged")
     if args.json:
-        print(json.dumps(values))
+        print(json.dumps(out))
         return 0
-    print(f"v_plateau   {values['v_plateau']:.9g} m/s")
-    print(f"p2_plateau  {values['p2_plateau']:.9g} Pa")
-    print(f"F_plateau   {values['F_plateau']:.9g} N")
-    print(f"z_plateau   {values['z_plateau']:.9g} m")
+    print(f"v_plateau   {out['v_plateau']:.9g} m/s")
+    print(f"p2_plateau  {out['p2_plateau']:.9g} Pa")
+    print(f"F_plateau   {out['F_plateau']:.9g} N")
+    print(f"z_plateau   {out['z_plateau']:.9g} m")
     print("\nelasticity (theta/v)·dv/dtheta, exact (implicit function theorem):")
     print(f"{'param':<8} {'value':>12} {'unit':<16} {'elasticity':>12}")
     for name in names:
-        value = float(getattr(params, name))
-        print(f"{name:<8} {value:>12.6g} {UNITS[name]:<16} {values['elasticities'][name]:>12.6f}")
+        print(f"{name:<8} {values[name]:>12.6g} {UNITS[name]:<16} "
+              f"{out['elasticities'][name]:>12.6f}")  # fmt: skip
     return 0
 
 
@@ -196,13 +199,18 @@ def cmd_sweep(args) -> int:
     config = load_config(args.config, overrides)
     executor = None
     if args.scheduler is not None:
-        from .sweep import members
+        from .sweep import sampling
         from .sweep.executors import make_executor
         from .sweep.store import SweepStore
 
         # Check the config and DIR before reaching out to a cluster.
-        SweepStore(args.out).check(config.sha256(), len(members(config)), resume=args.resume)
+        sampling.check(config)
+        SweepStore(args.out).check(config.sha256(), sampling.count(config), resume=args.resume)
         executor = make_executor(0, scheduler=args.scheduler)
+    elif config.execution.workers == 0:
+        from .runtime import configure
+
+        configure()  # this process solves: float64, the compilation cache
     try:
         result = run_sweep(config, args.out, resume=args.resume, executor=executor,
                            progress=not args.no_progress, plots=not args.no_plots)  # fmt: skip
@@ -216,7 +224,12 @@ def cmd_sweep(args) -> int:
     else:
         speed = "all members were already solved"
     print(f"{run['members']} members in {run['wall_seconds']:.1f} s ({speed}); status: {counts}")
-    print(f"wrote {result.store.results_path}, {result.store.run_path}, {result.store.plots_dir}/")
+    wrote = [run["results"], str(result.store.run_path)]
+    if (result.store.root / "global_sensitivity.json").exists():
+        wrote.append(str(result.store.root / "global_sensitivity.json"))
+    if not args.no_plots and result.store.plots_dir.exists():
+        wrote.append(f"{result.store.plots_dir}/")
+    print("wrote " + ", ".join(wrote))
     return 0
 
 
@@ -230,75 +243,82 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {text}")
+    return value
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2 (argparse prints usage too; keep it short)
         raise UsageError(message)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="lugre-jax", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+_SOLVERS = ("FusedKvaerno3", "Kvaerno3", "Kvaerno4", "Kvaerno5")  # settings.SOLVER_NAMES
+_FRICTIONS = ("lugre", "coulomb", "stribeck", "dahl")  # names.FRICTION_MODELS
 
-    sim = sub.add_parser("simulate", help="simulate one member and print its metrics")
-    sim.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="override a parameter (repeatable), e.g. --set m=90",
-    )
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="lugre-jax", description=__doc__.split("\n\n")[0],
+                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                     epilog="Run 'lugre-jax COMMAND --help' for a command's options.")  # fmt: skip
+    parser.add_argument("--version", action="version", version=f"lugre-jax {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser,
+                                metavar="COMMAND")  # fmt: skip
+
+    sim = sub.add_parser("simulate", help="simulate one member: metrics, trajectory, plot",
+                         description="Simulate one member from rest and print its metrics.")
+    sim.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                     help="a parameter other than Table 1's (repeatable), e.g. --set m=90")
     sim.add_argument("--t1", type=_positive_float, default=2.0, help="end time [s] (default 2)")
-    sim.add_argument(
-        "--solver",
-        default="Kvaerno5",  # settings.SOLVER_NAMES (no import here)
-        choices=["FusedKvaerno3", "Kvaerno3", "Kvaerno4", "Kvaerno5"],
-    )
-    sim.add_argument("--rtol", type=_positive_float, default=1e-6)
-    sim.add_argument("--atol", type=_positive_float, default=1e-6)
-    sim.add_argument(
-        "--friction",
-        default="lugre",
-        choices=["lugre", "coulomb", "stribeck", "dahl"],
-        help="friction model",
-    )
+    sim.add_argument("--solver", default="Kvaerno5", choices=_SOLVERS,
+                     help="diffrax's Kvaerno solver (default Kvaerno5)")
+    sim.add_argument("--rtol", type=_positive_float, default=1e-6, help="relative tolerance")
+    sim.add_argument("--atol", type=_positive_float, default=1e-6,
+                     help="absolute tolerance, on the scaled states")
+    sim.add_argument("--friction", default="lugre", choices=_FRICTIONS, help="friction model")
     sim.add_argument("--out", metavar="FILE.csv", help="write the trajectory t,x,v,a,z,p2,F,Q")
     sim.add_argument("--plot", metavar="FILE.png", help="plot the trajectory")
     sim.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     sim.set_defaults(func=cmd_simulate)
 
-    sw = sub.add_parser("sweep", help="run every member of a sweep config (TOML)")
+    sw = sub.add_parser("sweep", help="run every member of a sweep config (TOML)",
+                        description="Run every member of a sweep config into DIR: "
+                        "results.parquet, run.json, plots/ (docs/sweeps.md).")  # fmt: skip
     sw.add_argument("config", metavar="CONFIG.toml")
     sw.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    sw.add_argument("--resume", action="store_true", help="continue an interrupted sweep in DIR")
-    sw.add_argument(
-        "--workers",
-        type=int,
-        metavar="N",
-        help="processes solving chunks, this one included (0: this one alone); "
-        "overrides [execution] workers",
-    )
-    sw.add_argument("--chunk-size", type=int, metavar="K", help="members per compiled batch")
-    sw.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="run chunks on a Dask cluster: tcp://HOST:8786, or local:N to start "
-        "N local worker processes",
-    )
+    sw.add_argument("--resume", action="store_true",
+                    help="continue a sweep interrupted in DIR (every member exactly once)")
+    sw.add_argument("--workers", type=_count, metavar="N",
+                    help="worker processes (default: [execution] workers, 2); 0: this process")
+    sw.add_argument("--chunk-size", type=_count, metavar="K",
+                    help="members per chunk with [execution] batching = 'chunks'")
+    sw.add_argument("--scheduler", metavar="ADDRESS",
+                    help="solve on a Dask cluster: tcp://HOST:8786, or local:N for N local "
+                    "worker processes")  # fmt: skip
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
-    sw.add_argument("--no-plots", action="store_true", help="skip DIR/plots/")
+    sw.add_argument("--no-plots", action="store_true", help="no DIR/plots/")
     sw.set_defaults(func=cmd_sweep)
 
-    st = sub.add_parser("steady", help="exact plateau and its elasticities to every parameter")
+    st = sub.add_parser("steady", help="the exact plateau and its elasticities",
+                        description="The exact steady state (a root find, no ODE) and the "
+                        "elasticity of the plateau velocity to every parameter.")  # fmt: skip
     st.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     st.add_argument("--all", action="store_true", help="include the regularization constants")
-    st.add_argument("--json", action="store_true")
+    st.add_argument("--json", action="store_true", help="print one JSON object")
     st.set_defaults(func=cmd_steady)
 
     rp = sub.add_parser("report", help="tables and charts of a finished sweep (DIR/report/)")
     rp.add_argument("dir", metavar="DIR")
     rp.set_defaults(func=cmd_report)
 
-    de = sub.add_parser("design", help="calibration or target design through the solver")
+    de = sub.add_parser("design", help="calibrate to measurements, or meet a target plateau",
+                        description="A gradient-based design study through the solver "
+                        "(docs/sensitivities.md).")  # fmt: skip
     de.add_argument("config", metavar="CONFIG.toml")
     de.add_argument("--out", required=True, metavar="DIR")
     de.set_defaults(func=cmd_design)
@@ -308,24 +328,23 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--out", default="results/classic", metavar="DIR")
     cl.set_defaults(func=cmd_classic)
 
-    cm = sub.add_parser("compare", help="the cylinder with each friction model")
+    cm = sub.add_parser("compare", help="the cylinder with each friction model, overlaid")
     cm.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     cm.add_argument("--out", default="results/compare", metavar="DIR")
     cm.set_defaults(func=cmd_compare)
 
-    be = sub.add_parser("bench", help="the project against its peers, same members, one run")
+    be = sub.add_parser("bench", help="this project against CVODES, same members, one run")
     be.add_argument("--quick", action="store_true", help="a smoke test: few members, 1 repeat")
     be.add_argument("--out", default="results/bench", metavar="DIR")
     be.add_argument("--readme", metavar="FILE", help="regenerate FILE's bench table "
                     "(between <!-- bench:begin --> and <!-- bench:end -->)")  # fmt: skip
-    be.add_argument("--only", action="append", choices=["solvers", "scaling", "startup"],
-                    help="run only this section (repeatable)")  # fmt: skip
+    be.add_argument("--only", action="append", metavar="SECTION",
+                    help="run only this section (repeatable)")
     be.add_argument("--render", action="store_true",
-                    help="no run: rewrite bench.md, plots (and --readme) "
-                         "from DIR/bench.json")  # fmt: skip
+                    help="no run: rewrite bench.md, plots (and --readme) from DIR/bench.json")
     be.set_defaults(func=cmd_bench)
 
-    rep = sub.add_parser("reproduce", help="reproduce the paper's figures and tables")
+    rep = sub.add_parser("reproduce", help="the paper's figures and tables, and where they differ")
     rep.add_argument("--out", default="results/paper", metavar="DIR")
     rep.set_defaults(func=cmd_reproduce)
     return parser
@@ -333,42 +352,45 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _usage_errors() -> tuple[type[BaseException], ...]:
     """Errors reported as one line with exit code 2 (imported only when one is raised)."""
-    from .model.params import ParameterError
-    from .sweep.dask_executor import SchedulerError
+    from .model.names import ParameterError
+    from .sweep.size import SizeError
     from .sweep.store import StoreError
 
-    return (UsageError, ParameterError, ValueError, StoreError, SchedulerError)
-
-
-def _interrupted():
-    from .sweep.engine import SweepInterrupted
-
-    return SweepInterrupted
+    errors = [UsageError, ParameterError, ValueError, StoreError, SizeError]
+    if "lugre_jax.sweep.dask_executor" in sys.modules:  # distributed: slow to import
+        errors.append(sys.modules["lugre_jax.sweep.dask_executor"].SchedulerError)
+    return tuple(errors)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        if args.command in _SOLVER_ENVIRONMENT and "jax" not in sys.modules:
-            # The environment of a sweep's workers (`worker_environment`), here too: this
-            # process is one of them, and under the same XLA flags it shares their
-            # entries in the persistent compilation cache.
-            from .sweep.executors import worker_environment
+        if args.command in _SOLVER_ENVIRONMENT and "equinox" not in sys.modules:
+            from .runtime import worker_environment
 
             os.environ.update(worker_environment())
-        from .runtime import configure
+        if args.command not in ("sweep", "report"):  # a sweep's workers configure themselves
+            from .runtime import configure
 
-        configure()
+            configure()
         return args.func(args)
-    except _usage_errors() as exc:
-        print(f"lugre-jax: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except _interrupted() as exc:
-        print(f"lugre-jax: {exc}", file=sys.stderr)
-        return 130
     except KeyboardInterrupt:
         print("lugre-jax: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        from .sweep.engine import SweepInterrupted, WriteFailed
+
+        if isinstance(exc, SweepInterrupted):
+            print(f"lugre-jax: {exc}", file=sys.stderr)
+            return 130
+        if isinstance(exc, WriteFailed):
+            print(f"lugre-jax: error: {exc}; the finished members are saved: fix it and "
+                  "run again with --resume", file=sys.stderr)  # fmt: skip
+            return EXIT_FAILED
+        if isinstance(exc, _usage_errors()):
+            print(f"lugre-jax: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        raise
 
 
 if __name__ == "__main__":

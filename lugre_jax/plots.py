@@ -105,7 +105,7 @@ def histogram(values, path: str | Path, *, xlabel: str, title: str = "") -> Path
     return _save(fig, path)
 
 
-def sweep_figures(table, varied, out_dir: str | Path, *, log_names=()) -> list[Path]:
+def sweep_figures(table, varied, out_dir: str | Path, *, log_names=(), sensitivity=None) -> list[Path]:
     """v_plateau against each varied parameter, and its distribution."""
     out_dir = Path(out_dir)
     ok = table[table["status"] == "ok"]

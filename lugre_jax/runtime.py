@@ -1,11 +1,14 @@
-"""Process-wide JAX set-up for entry points: float64 and the persistent compilation cache."""
+"""Process-wide set-up for entry points: float64, the persistent compilation cache, and
+the environment of a process that solves (set before JAX and equinox are imported)."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-import jax
+# One XLA thread per solving process: the solve is a sequential while loop, and two
+# processes on two cores would otherwise contend for each other's thread pools.
+SOLVER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
 
 
 def default_cache_dir() -> Path:
@@ -13,17 +16,43 @@ def default_cache_dir() -> Path:
     return Path(base) / "lugre_jax" / "jax_cache"
 
 
-def configure(cache_dir: str | os.PathLike | None = None, *, cache: bool = True) -> None:
+def cache_dir() -> Path | None:
+    """Where compiled solves are cached: `$LUGRE_JAX_CACHE` (`off`: nowhere), else
+    `~/.cache/lugre_jax/jax_cache`."""
+    env = os.environ.get("LUGRE_JAX_CACHE")
+    if env == "off":
+        return None
+    return Path(env) if env else default_cache_dir()
+
+
+def worker_environment() -> dict[str, str]:
+    """The environment of a process that solves, needed before anything is imported there:
+
+    - one XLA thread (`SOLVER_XLA_FLAGS`), added to flags already set, never repeated (the
+      same flags give the processes of a sweep the same persistent-cache keys);
+    - equinox's runtime checks as NaN: a failure inside a member's solve becomes NaN and
+      its status instead of an exception that takes its neighbours down, and the traced
+      solve can be exported (`compiled.py`). Equinox reads `EQX_ON_ERROR` once, at import.
+    """
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    named = {flag.split("=")[0] for flag in flags}
+    flags += [flag for flag in SOLVER_XLA_FLAGS.split() if flag.split("=")[0] not in named]
+    return {"XLA_FLAGS": " ".join(flags), "EQX_ON_ERROR": os.environ.get("EQX_ON_ERROR", "nan")}
+
+
+def configure(cache_dir_override: str | os.PathLike | None = None, *, cache: bool = True) -> None:
     """Enable float64 and (unless `cache=False`) JAX's persistent compilation cache.
 
-    The cache directory is `$LUGRE_JAX_CACHE`, else `cache_dir`, else
+    The cache directory is `$LUGRE_JAX_CACHE`, else `cache_dir_override`, else
     `~/.cache/lugre_jax/jax_cache`; `LUGRE_JAX_CACHE=off` disables it.
     """
+    import jax
+
     jax.config.update("jax_enable_x64", True)
     env = os.environ.get("LUGRE_JAX_CACHE")
     if env == "off" or not cache:
         return
-    path = Path(env or cache_dir or default_cache_dir())
+    path = Path(env or cache_dir_override or default_cache_dir())
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     # Cache every compilation that takes noticeable time (the default skips < 1 s ones).

@@ -9,6 +9,7 @@ import lugre_jax as lj
 from lugre_jax import cli
 from lugre_jax.model.friction import MODELS
 from lugre_jax.solver.batch import stack
+from lugre_jax.model.steady import elasticities
 from lugre_jax.solver.sensitivity import run_batch_with_jacobian
 
 
@@ -26,7 +27,7 @@ def test_sensitivities_work_with_another_model():
     out = run_batch_with_jacobian(stack({"m": np.array([82.0])}),
                                   lj.SolverSettings(t1=2.0, friction="coulomb", n_save=401),
                                   ("v_plateau",), ("m", "C"))  # fmt: skip
-    exact = lj.steady.elasticities(lj.Params(), ("m", "C"))
+    exact = elasticities(lj.Params(), ("m", "C"))
     # Coulomb's plateau: (m0+m)·g = Fc + σ2·v + A2·(A2·v/C)², so dlnv/dlnC ≈ 1 as for LuGre.
     assert np.isfinite(float(out["e_v_plateau_m"][0]))
     assert float(out["e_v_plateau_C"][0]) == pytest.approx(float(exact["C"]), abs=0.01)

@@ -40,16 +40,16 @@ def engine(members, settings, chunk_size, order, sensitivity=None):
     )
 
     def solve(chunk_list, solver_settings, size, v, steps):
-        from ..solver.batch import stack
-        from ..solver.compiled import batch_solver
+        from ..solver.batch import batch_solver, stack
 
-        solver = batch_solver(solver_settings, size, sensitivity)
+        numbers = solver_settings.numbers()
+        solver = batch_solver(solver_settings.structure(), size, numbers, sensitivity)
         lock, stuck = 0.0, []
         for c in chunk_list:
             k = len(c.members)
             values = {a: np.concatenate([x, np.repeat(x[-1:], size - k)])
                       for a, x in c.values.items()}  # fmt: skip
-            out = solver(stack(values).as_dict())
+            out = solver(stack(values).as_dict(), numbers)
             v[c.members] = np.asarray(out["v_plateau"])[:k]
             steps[c.members] = np.asarray(out["num_steps"])[:k]
             lock += float(np.max(np.asarray(out["num_steps"]))) * size

@@ -18,13 +18,14 @@ finite at v = 0 (no `jnp.where`, so no NaN from an untaken branch reaches a grad
 from __future__ import annotations
 
 import abc
-import difflib
 from typing import Any, ClassVar, Protocol
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from .names import FRICTION_MODELS, check_choice
 
 
 class HasFrictionParams(Protocol):
@@ -222,13 +223,7 @@ def get(name: str) -> FrictionModel:
 
     Raises `ValueError` for an unknown name, suggesting the closest known one.
     """
-    try:
-        return MODELS[name]
-    except KeyError:
-        pass
-    close = difflib.get_close_matches(name.lower(), list(MODELS), n=1, cutoff=0.4)
-    hint = f" (did you mean '{close[0]}'?)" if close else ""
-    raise ValueError(f"unknown friction model '{name}'{hint}; known: {', '.join(MODELS)}")
+    return MODELS[check_choice(name, FRICTION_MODELS, "friction model")]
 
 
 def passivity_warning(p: HasFrictionParams) -> str | None:

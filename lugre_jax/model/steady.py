@@ -82,3 +82,30 @@ def elasticities(params: Params, names) -> dict[str, jax.Array]:
     grads = jax.grad(steady_velocity)(params)
     v = steady_velocity(params)
     return {name: getattr(grads, name) * getattr(params, name) / v for name in names}
+
+
+def summary(params: Params, names) -> dict[str, jax.Array]:
+    """The plateau, its pressure, friction force and bristle deflection, whether there is
+    one, and the elasticities of the plateau velocity to `names`: what `lugre-jax steady`
+    prints, as one function (compiled once per machine: `steady_summary`)."""
+    state = steady_state(params)
+    return {"v_plateau": state.v, "p2_plateau": state.p2, "F_plateau": state.friction,
+            "z_plateau": state.z, "converged": state.converged,
+            "elasticities": elasticities(params, names)}  # fmt: skip
+
+
+def steady_summary(values: dict[str, float], names: tuple[str, ...]) -> dict:
+    """`summary` of the member `values` (every name of `ALL_NAMES`) as Python values,
+    through a traced function exported for the next process (`lugre_jax.compiled`)."""
+    import numpy as np
+
+    from ..compiled import columns_example, exported
+    from .params import ALL_NAMES
+
+    fn = exported("steady", lambda: lambda columns: summary(Params(**columns), names),
+                  (columns_example(()),), names)  # fmt: skip
+    out = jax.device_get(fn({k: np.asarray(values[k], dtype=np.float64) for k in ALL_NAMES}))
+    result = {k: float(v) for k, v in out.items() if k not in ("converged", "elasticities")}
+    result["converged"] = bool(out["converged"])
+    result["elasticities"] = {n: float(e) for n, e in out["elasticities"].items()}
+    return result

@@ -7,25 +7,33 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
+from ..compiled import columns_example, exported
 from ..model.params import Params
 from . import metrics as metrics_mod
-from .settings import SolverSettings
+from .columns import metric_names
+from .settings import Numbers, SolverSettings, Structure
 from .status import labels
 
 
-def run_member(params: Params, settings: SolverSettings) -> dict[str, jax.Array]:
-    """Metrics of one member as JAX arrays: the pure function batches `vmap` and AD use."""
+def member_metrics(params: Params, structure: Structure, numbers: Numbers) -> dict[str, jax.Array]:
+    """Metrics of one member as JAX arrays: the pure function batches, AD and exports use."""
     from .solve import solve  # here, not above: a loaded export needs no diffrax
 
-    return metrics_mod.compute(solve(params, settings), params, settings)
+    return metrics_mod.compute(solve(params, structure, numbers), params, structure, numbers)
 
 
-def simulate_traced(params: Params, settings: SolverSettings):
+def run_member(params: Params, settings: SolverSettings) -> dict[str, jax.Array]:
+    """Metrics of one member (JAX arrays); `jit`, `vmap` and differentiate it freely."""
+    return member_metrics(params, settings.structure(), settings.numbers())
+
+
+def simulate_traced(params: Params, structure: Structure, numbers: Numbers):
     """(metrics, sampled trajectory) of one member, as JAX arrays."""
     from .solve import solve
 
-    raw = solve(params, settings)
-    return metrics_mod.compute(raw, params, settings), metrics_mod.trajectory(raw, params, settings)
+    raw = solve(params, structure, numbers)
+    return (metrics_mod.compute(raw, params, structure, numbers),
+            metrics_mod.trajectory(raw, params, structure))  # fmt: skip
 
 
 class SimulationResult(NamedTuple):
@@ -49,6 +57,22 @@ def to_python(metrics: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+_simulators: dict = {}
+
+
+def member_simulator(structure: Structure, numbers: Numbers):
+    """(columns, numbers) → (metrics, trajectory) for one member, compiled once per
+    structure (whatever the numbers) and exported for the next process."""
+    if structure not in _simulators:
+
+        def fn(columns: dict, numbers: Numbers):
+            return simulate_traced(Params(**columns), structure, numbers)
+
+        example = (columns_example(()), numbers.example())
+        _simulators[structure] = exported("member", lambda: fn, example, structure)
+    return _simulators[structure]
+
+
 def simulate(params: Params | None = None, t1: float = 2.0, **settings: Any) -> SimulationResult:
     """Simulate one member from rest to `t1` [s].
 
@@ -60,12 +84,10 @@ def simulate(params: Params | None = None, t1: float = 2.0, **settings: Any) -> 
     """
     params = Params() if params is None else params
     solver_settings = SolverSettings(t1=float(t1), **settings)
-    # One compiled function per settings, whatever the values (exported: `compiled.py`).
-    from .compiled import member_simulator
-
+    structure, numbers = solver_settings.structure(), solver_settings.numbers()
     columns = {k: np.asarray(v, dtype=np.float64) for k, v in params.as_dict().items()}
-    metric_values, traj = member_simulator(solver_settings)(columns)
-    ordered = {k: metric_values[k] for k in metrics_mod.metric_names(solver_settings)}
+    metric_values, traj = member_simulator(structure, numbers)(columns, numbers)
+    ordered = {k: metric_values[k] for k in metric_names(structure)}
     ordered.update(status=metric_values["status"], num_steps=metric_values["num_steps"])
     # Samples after an early end (end of stroke) only repeat the last state: drop them.
     keep = np.asarray(traj["t"]) <= float(metric_values["t_end"])

@@ -1,6 +1,9 @@
 """Scalar outputs of a run, computed in JAX from the solver's steps.
 
-All reductions are free of Python control flow, so they `vmap` over a batch and
+The definitions live in the primitives below (a refined peak, a gate crossing, the settle
+time), which both solve paths use: `compute` reduces a whole solution saved step by step
+(`solve.py`, the chunked path), and `slots.py` keeps online what each primitive needs
+while it steps. All of them are free of Python control flow on values, so they `vmap` and
 differentiate with the solve (gradients of `v_peak`, gate times, ...).
 """
 
@@ -13,7 +16,7 @@ import jax.numpy as jnp
 
 from ..model import cylinder, friction
 from ..model.params import Params
-from .settings import SolverSettings
+from .settings import Numbers, Structure
 from .status import Status
 
 if TYPE_CHECKING:  # not at run time: `solve` imports diffrax, which a loaded export skips
@@ -21,31 +24,102 @@ if TYPE_CHECKING:  # not at run time: `solve` imports diffrax, which a loaded ex
 
 SETTLE_BAND = 0.02  # t_settle: the last time v leaves a ±2% band around v_plateau
 SETTLED_RTOL = 1e-4  # settled: v stays within 1e-4 relative of v(t1) over the last 10% of t1
+SETTLED_TAIL = 0.9  # ... the last 10 %: points with t >= 0.9·t_end
 
 
-def metric_names(settings: SolverSettings) -> tuple[str, ...]:
-    """Names of the float/bool metrics, in table order (gates last)."""
-    gates = tuple(name for i in range(len(settings.gates)) for name in (f"t_gate{i}", f"v_gate{i}"))
-    return (
-        "v_plateau", "settled", "v_peak", "t_peak", "p2_peak", "p2_plateau",
-        "F_plateau", "x_end", "t_end", "t_settle",
-    ) + gates  # fmt: skip
-
-
-def _safe_div(num, den):
+def safe_div(num, den):
     """num/den with den == 0 replaced by 1 (so gradients stay finite where unused)."""
     return num / jnp.where(den == 0, 1.0, den)
 
 
-def _hermite(s, y0, y1, d0, d1):
+def hermite(s, y0, y1, d0, d1):
     """Cubic Hermite interpolant on [0, 1] (d0, d1: derivatives times the interval)."""
     return ((2 * s**3 - 3 * s**2 + 1) * y0 + (s**3 - 2 * s**2 + s) * d0
             + (-2 * s**3 + 3 * s**2) * y1 + (s**3 - s**2) * d1)  # fmt: skip
 
 
-def _hermite_slope(s, y0, y1, d0, d1):
+def hermite_slope(s, y0, y1, d0, d1):
     return ((6 * s**2 - 6 * s) * y0 + (3 * s**2 - 4 * s + 1) * d0
             + (-6 * s**2 + 6 * s) * y1 + (3 * s**2 - 2 * s) * d1)  # fmt: skip
+
+
+def refined_peak(t0, y0, rate0, t1, y1, rate1, top):
+    """The maximum of a state component on the step interval [t0, t1] around its largest
+    sampled value `top`: the zero of its derivative by linear interpolation of the rates
+    at both ends, evaluated on the cubic Hermite interpolant. Returns (peak, its time)."""
+    h = t1 - t0
+    d0, d1 = rate0 * h, rate1 * h
+    s = jnp.clip(safe_div(d0, d0 - d1), 0.0, 1.0)
+    return jnp.maximum(hermite(s, y0, y1, d0, d1), top), t0 + s * h
+
+
+def peak_interval(rate_top, has_before):
+    """Which interval `refined_peak` refines: after the top where the component still
+    rises there (or the top is the first point), else before it."""
+    return (rate_top >= 0) | ~has_before
+
+
+def crossing_time(t0, x0, v0, t1, x1, v1, level):
+    """Time at which x reaches `level` on the step interval [t0, t1] where it does: the
+    root of the cubic Hermite interpolant of x (dx/dt = v exactly), by Newton from the
+    linear guess."""
+    h = t1 - t0
+    d0, d1 = v0 * h, v1 * h
+    s = jnp.clip(safe_div(level - x0, x1 - x0), 0.0, 1.0)
+    for _ in range(4):
+        slope = hermite_slope(s, x0, x1, d0, d1)
+        s = jnp.clip(s - safe_div(hermite(s, x0, x1, d0, d1) - level, slope), 0.0, 1.0)
+    return t0 + s * h
+
+
+def settle_time(ts, vs, v_end):
+    """The last time v leaves the ±`SETTLE_BAND` band around `v_end` (linear between the
+    points `ts`, `vs`, whose entries after the end hold `v_end`); 0 if it never does."""
+    band = SETTLE_BAND * jnp.abs(v_end)
+    deviation = jnp.abs(vs - v_end)
+    outside = deviation > band
+    n = ts.shape[-1]
+    k = jnp.clip(n - 1 - jnp.argmax(outside[::-1]), 0, n - 2)
+    frac = jnp.clip(safe_div(deviation[k] - band, deviation[k] - deviation[k + 1]), 0.0, 1.0)
+    return jnp.where(jnp.any(outside), ts[k] + frac * (ts[k + 1] - ts[k]), ts[0])
+
+
+def settled(v_max_tail, v_min_tail, v_end):
+    """Whether v stayed within `SETTLED_RTOL` of `v_end` over the tail (its extremes there)."""
+    drift = jnp.maximum(jnp.abs(v_max_tail - v_end), jnp.abs(v_min_tail - v_end))
+    return drift <= SETTLED_RTOL * jnp.abs(v_end)
+
+
+def outputs(
+    status, t_end, y_end, params: Params, model, *, is_settled, v_peak, t_peak, p2_peak,
+    t_settle, gate_times, gates,
+) -> dict[str, jax.Array]:
+    """The metrics table row of one member from its reduced quantities; NaN where the
+    status makes a metric meaningless (see the README for the definitions)."""
+    x_end, v_end, z_end, p2_end = y_end
+    ok = status == Status.OK
+    usable = ok | (status == Status.END_OF_STROKE)  # the trajectory itself is valid
+    nan = jnp.nan
+    out = {
+        "v_plateau": jnp.where(ok, v_end, nan),
+        "settled": ok & is_settled,
+        "v_peak": jnp.where(usable, v_peak, nan),
+        "t_peak": jnp.where(usable, t_peak, nan),
+        "p2_peak": jnp.where(usable, p2_peak, nan),
+        "p2_plateau": jnp.where(ok, p2_end, nan),
+        "F_plateau": jnp.where(ok, model.force(v_end, z_end, params), nan),
+        "x_end": jnp.where(usable, x_end, nan),
+        "t_end": t_end,
+        "t_settle": jnp.where(ok, t_settle, nan),
+    }
+    for i, (upper, lower) in enumerate(gate_times):
+        travel = lower - upper
+        out[f"t_gate{i}"] = jnp.where(usable, travel, nan)
+        out[f"v_gate{i}"] = jnp.where(usable, (gates[i, 1] - gates[i, 0]) / travel, nan)
+    return out
+
+
+# --- the chunked path: reductions over a solution saved step by step -----------------------
 
 
 def _rates_at(raw: RawSolution, params, model, index):
@@ -53,92 +127,54 @@ def _rates_at(raw: RawSolution, params, model, index):
     return cylinder.rates(y, params, model)
 
 
-def _refined_peak(raw: RawSolution, params, model, component: int):
-    """Maximum of a state component over the run, refined between the solver's steps.
-
-    On the step interval where the component's derivative changes sign, its zero is
-    located by linear interpolation and the component evaluated there on the cubic
-    Hermite interpolant through both ends (values and derivatives from the vector field).
-    """
+def _peak(raw: RawSolution, params, model, component: int):
     ts, values = raw.step_ts, raw.step_ys[component]
     n = values.shape[0]
     top = jnp.argmax(values)
     rate_top = _rates_at(raw, params, model, top)[component]
-    i = jnp.clip(jnp.where(rate_top >= 0, top, top - 1), 0, n - 2)
-    h = ts[i + 1] - ts[i]
-    d0 = _rates_at(raw, params, model, i)[component] * h
-    d1 = _rates_at(raw, params, model, i + 1)[component] * h
-    s = jnp.clip(_safe_div(d0, d0 - d1), 0.0, 1.0)
-    peak = _hermite(s, values[i], values[i + 1], d0, d1)
-    return jnp.maximum(peak, values[top]), ts[i] + s * h
+    i = jnp.clip(jnp.where(peak_interval(rate_top, top > 0), top, top - 1), 0, n - 2)
+    rate = lambda j: _rates_at(raw, params, model, j)[component]  # noqa: E731
+    return refined_peak(ts[i], values[i], rate(i), ts[i + 1], values[i + 1], rate(i + 1),
+                        values[top])  # fmt: skip
 
 
-def _crossing_time(raw: RawSolution, level):
-    """First time x reaches `level`: on the step interval where it does, the root of the
-    cubic Hermite interpolant of x (dx/dt = v exactly), by Newton from the linear guess.
-    NaN if it never does."""
+def _crossing(raw: RawSolution, level):
     ts, xs, vs = raw.step_ts, raw.step_ys[0], raw.step_ys[1]
     above = xs >= level
     i = jnp.clip(jnp.argmax(above), 1, xs.shape[0] - 1)
-    h = ts[i] - ts[i - 1]
-    x0, x1, d0, d1 = xs[i - 1], xs[i], vs[i - 1] * h, vs[i] * h
-    s = jnp.clip(_safe_div(level - x0, x1 - x0), 0.0, 1.0)
-    for _ in range(4):
-        slope = _hermite_slope(s, x0, x1, d0, d1)
-        s = jnp.clip(s - _safe_div(_hermite(s, x0, x1, d0, d1) - level, slope), 0.0, 1.0)
-    t = ts[i - 1] + s * h
+    t = crossing_time(ts[i - 1], xs[i - 1], vs[i - 1], ts[i], xs[i], vs[i], level)
     return jnp.where(jnp.any(above) & (xs[0] < level), t, jnp.nan)
 
 
-def compute(raw: RawSolution, params: Params, settings: SolverSettings) -> dict[str, jax.Array]:
-    """Metrics of one member; see the README for definitions. Failed members get NaN."""
-    model = friction.get(settings.friction)
-    ts = raw.step_ts
-    v = raw.step_ys[1]
-    x_end, v_end, z_end, p2_end = raw.y_end
-
-    tail = ts >= 0.9 * raw.t_end
-    drift = jnp.max(jnp.where(tail, jnp.abs(v - v_end), 0.0))
-    settled = drift <= SETTLED_RTOL * jnp.abs(v_end)
-
-    # t_settle: where |v − v_end| last comes down through the band (linear between steps).
-    band = SETTLE_BAND * jnp.abs(v_end)
-    deviation = jnp.abs(v - v_end)
-    outside = deviation > band
-    k = jnp.clip(ts.shape[0] - 1 - jnp.argmax(outside[::-1]), 0, ts.shape[0] - 2)
-    frac = jnp.clip(_safe_div(deviation[k] - band, deviation[k] - deviation[k + 1]), 0.0, 1.0)
-    t_settle = jnp.where(jnp.any(outside), ts[k] + frac * (ts[k + 1] - ts[k]), ts[0])
-
-    v_peak, t_peak = _refined_peak(raw, params, model, 1)
-    p2_peak, _ = _refined_peak(raw, params, model, 3)
-
-    ok = raw.status == Status.OK
-    usable = ok | (raw.status == Status.END_OF_STROKE)  # the trajectory itself is valid
-    nan = jnp.nan
-    out = {
-        "v_plateau": jnp.where(ok, v_end, nan),
-        "settled": ok & settled,
-        "v_peak": jnp.where(usable, v_peak, nan),
-        "t_peak": jnp.where(usable, t_peak, nan),
-        "p2_peak": jnp.where(usable, p2_peak, nan),
-        "p2_plateau": jnp.where(ok, p2_end, nan),
-        "F_plateau": jnp.where(ok, model.force(v_end, z_end, params), nan),
-        "x_end": jnp.where(usable, x_end, nan),
-        "t_end": raw.t_end,
-        "t_settle": jnp.where(ok, t_settle, nan),
-    }
-    for i, (upper, lower) in enumerate(settings.gates):
-        travel = _crossing_time(raw, lower) - _crossing_time(raw, upper)
-        out[f"t_gate{i}"] = jnp.where(usable, travel, nan)
-        out[f"v_gate{i}"] = jnp.where(usable, (lower - upper) / travel, nan)
+def compute(
+    raw: RawSolution, params: Params, structure: Structure, numbers: Numbers
+) -> dict[str, jax.Array]:
+    """Metrics of one member from its saved steps. Failed members get NaN."""
+    model = friction.get(structure.friction)
+    ts, v = raw.step_ts, raw.step_ys[1]
+    v_end = raw.y_end[1]
+    tail = ts >= SETTLED_TAIL * raw.t_end
+    v_max = jnp.max(jnp.where(tail, v, -jnp.inf))
+    v_min = jnp.min(jnp.where(tail, v, jnp.inf))
+    v_peak, t_peak = _peak(raw, params, model, 1)
+    p2_peak, _ = _peak(raw, params, model, 3)
+    gates = numbers.gates
+    out = outputs(
+        raw.status, raw.t_end, raw.y_end, params, model,
+        is_settled=settled(v_max, v_min, v_end), v_peak=v_peak, t_peak=t_peak,
+        p2_peak=p2_peak, t_settle=settle_time(ts, v, v_end),
+        gate_times=[(_crossing(raw, gates[i, 0]), _crossing(raw, gates[i, 1]))
+                    for i in range(structure.n_gates)],
+        gates=gates,
+    )  # fmt: skip
     out["status"] = raw.status
     out["num_steps"] = raw.num_steps
     return out
 
 
-def trajectory(raw: RawSolution, params: Params, settings: SolverSettings) -> dict[str, jax.Array]:
+def trajectory(raw: RawSolution, params: Params, structure: Structure) -> dict[str, jax.Array]:
     """The sampled trajectory with derived signals: t, x, v, a, z, p2, F, Q."""
-    model = friction.get(settings.friction)
+    model = friction.get(structure.friction)
     x, v, z, p2 = raw.ys
     _, dv, _, _ = cylinder.rates(raw.ys, params, model)
     return {

@@ -1,33 +1,54 @@
-"""How a member is integrated: `SolverSettings`, free of the solver's own imports.
+"""How a member is integrated: `SolverSettings`, split into structure and numbers.
 
-Kept apart from `solve.py` so that code which only needs the settings (a process that
-loads an exported, already traced solve: `compiled.py`) does not import diffrax.
+A compiled solve depends on the *structure* of the settings (which solver, friction model,
+linear solver, buffer sizes, how many gates): these are static, part of every cache key.
+The *numbers* (end time, tolerances, step bounds, controller coefficients, gate positions)
+are traced inputs, so one compile serves every value: a what-if study that changes t1 or
+rtol reuses the compiled solve.
+
+Plain data, free of JAX: a sweep's coordinator reads and checks settings without
+importing it, and a process that only loads an exported solve (`compiled.py`) does not
+import diffrax.
 """
 
 from __future__ import annotations
 
-import equinox as eqx
+import dataclasses
+from typing import NamedTuple
 
-from ..model import friction
+import numpy as np
+
+from ..model.names import FRICTION_MODELS, check_choice
 
 SOLVER_NAMES = ("FusedKvaerno3", "Kvaerno3", "Kvaerno4", "Kvaerno5")
 LINEAR_SOLVER_NAMES = ("cylinder", "small", "lu")
+# The chord iteration's κ: FusedKvaerno3 rejects a step whose two iterations have not
+# converged (see `fused.py`), so it uses the loose end of Hairer & Wanner's 0.01-0.1;
+# diffrax's solvers iterate on, and keep their own default.
+DEFAULT_KAPPA = {"FusedKvaerno3": 0.1}
+DIFFRAX_KAPPA = 0.01
 
 
-class SolverSettings(eqx.Module):
-    """How a member is integrated; hashable, so it is a static argument of `jit`.
+@dataclasses.dataclass(frozen=True)
+class SolverSettings:
+    """How a member is integrated (hashable: a static argument of a compiled solve).
 
     - `t1`: end time [s]; `n_save`: uniform samples of the trajectory on [0, t1] for
       output (0: none, as in sweeps). Metrics are computed from the solver's own steps.
     - `rtol`, `atol`: tolerances on the scaled states (see `cylinder.state_scale`).
-    - `max_steps`: a member that needs more ends with status `max_steps`; under `vmap` it
-      bounds how long one stuck member holds up its batch.
+    - `max_steps`: a member that needs more ends with status `max_steps`; it also sizes
+      the per-member buffer of steps that `t_settle` is computed from.
     - `stop_fraction`: the run ends with status `end_of_stroke` when the piston has used
       this fraction of the available stroke V0/A2 (before the chamber volume reaches 0).
     - `dt_max`: the largest step [s]. On the plateau the solver would otherwise take
       steps of 0.3 s and more, which can carry the stage evaluations past the end of the
       stroke (V ≤ 0) before the end-of-stroke event is seen.
     - `gates`: (upper, lower) positions [m] of gate pairs; travel time between each pair.
+    - `pcoeff`, `icoeff`: PI step-size control (Söderlind's 0.3/0.3, as diffrax suggests
+      for stiff problems): measured on the four-parameter sweep at rtol 1e-6 against
+      diffrax's default I-control (0/1), 1.2× the members/s and the worst plateau error
+      5e-6 instead of 1.4e-5.
+    - `kappa`: the chord iteration's convergence constant (None: the solver's default).
     """
 
     t1: float = 2.0
@@ -44,13 +65,11 @@ class SolverSettings(eqx.Module):
     # "lu" (lineax LU); see `linsolve.py`.
     linear_solver: str = "cylinder"
     friction: str = "lugre"  # a name of `friction.MODELS`
-    # PI step-size control (Söderlind's 0.3/0.3, as diffrax suggests for stiff problems):
-    # measured on the four-parameter sweep at rtol 1e-6 against diffrax's default I-control
-    # (0/1): 1.2× the members/s and the worst plateau error 5e-6 instead of 1.4e-5.
     pcoeff: float = 0.3
     icoeff: float = 0.3
+    kappa: float | None = None
 
-    def __check_init__(self):
+    def __post_init__(self):
         if self.solver not in SOLVER_NAMES:
             raise ValueError(
                 f"solver must be one of {', '.join(SOLVER_NAMES)}, got '{self.solver}'"
@@ -68,7 +87,9 @@ class SolverSettings(eqx.Module):
         for upper, lower in self.gates:
             if not 0 <= upper < lower:
                 raise ValueError(f"gate pair ({upper}, {lower}) must satisfy 0 <= upper < lower")
-        friction.get(self.friction)  # raises with the closest name for an unknown model
+        check_choice(self.friction, FRICTION_MODELS, "friction model")
+        # Gates as tuples of floats, however given (lists from a config, numpy values).
+        object.__setattr__(self, "gates", tuple((float(a), float(b)) for a, b in self.gates))
         if self.linear_solver not in LINEAR_SOLVER_NAMES:
             raise ValueError(
                 f"linear_solver must be one of {', '.join(LINEAR_SOLVER_NAMES)}, "
@@ -76,3 +97,71 @@ class SolverSettings(eqx.Module):
             )
         if self.adjoint not in ("recursive", "forward"):
             raise ValueError(f"adjoint must be 'recursive' or 'forward', got '{self.adjoint}'")
+        if self.kappa is not None and not 0 < self.kappa < 1:
+            raise ValueError(f"kappa must lie in (0, 1), got {self.kappa}")
+
+    def structure(self) -> Structure:
+        """What a compiled solve depends on: part of every cache key."""
+        return Structure(
+            solver=self.solver,
+            friction=self.friction,
+            linear_solver=self.linear_solver,
+            adjoint=self.adjoint,
+            n_save=self.n_save,
+            max_steps=self.max_steps,
+            n_gates=len(self.gates),
+        )
+
+    def numbers(self) -> Numbers:
+        """The values a compiled solve takes as traced inputs."""
+        kappa = self.kappa if self.kappa is not None else DEFAULT_KAPPA.get(
+            self.solver, DIFFRAX_KAPPA
+        )
+        scalar = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
+        return Numbers(
+            t1=scalar(self.t1),
+            rtol=scalar(self.rtol),
+            atol=scalar(self.atol),
+            dt_max=scalar(self.dt_max),
+            stop_fraction=scalar(self.stop_fraction),
+            pcoeff=scalar(self.pcoeff),
+            icoeff=scalar(self.icoeff),
+            kappa=scalar(kappa),
+            gates=np.asarray(self.gates, dtype=np.float64).reshape(len(self.gates), 2),
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class Structure:
+    """The static part of `SolverSettings` (hashable; a compiled solve is built per value)."""
+
+    solver: str
+    friction: str
+    linear_solver: str
+    adjoint: str
+    n_save: int
+    max_steps: int
+    n_gates: int
+
+
+class Numbers(NamedTuple):
+    """The numeric part of `SolverSettings`, as float64 arrays (traced inputs; a pytree).
+
+    `gates` has shape (n_gates, 2); everything else is a scalar.
+    """
+
+    t1: np.ndarray
+    rtol: np.ndarray
+    atol: np.ndarray
+    dt_max: np.ndarray
+    stop_fraction: np.ndarray
+    pcoeff: np.ndarray
+    icoeff: np.ndarray
+    kappa: np.ndarray
+    gates: np.ndarray
+
+    def example(self) -> Numbers:
+        """The call signature (`jax.ShapeDtypeStruct` leaves), for `jax.export`."""
+        import jax
+
+        return Numbers(*(jax.ShapeDtypeStruct(np.shape(x), np.float64) for x in self))

@@ -21,7 +21,7 @@ from ..model import cylinder, friction
 from ..model.params import Params
 from .fused import FusedKvaerno3
 from .linsolve import CylinderSolve, SmallInverse
-from .settings import SolverSettings
+from .settings import Numbers, Structure
 from .status import Status
 
 SOLVERS = {
@@ -31,6 +31,8 @@ SOLVERS = {
     "Kvaerno5": diffrax.Kvaerno5,
 }
 LINEAR_SOLVERS = {"cylinder": CylinderSolve, "small": SmallInverse, "lu": lx.LU}
+# The end of the stroke is located by Newton on the step's interpolant to this tolerance.
+EVENT_ROOT_FINDER = optx.Newton(rtol=1e-10, atol=1e-10)
 
 
 class RawSolution(NamedTuple):
@@ -57,16 +59,32 @@ def _stack_state(t, y, args):
     return jnp.stack(y)
 
 
-def _make_solver(settings: SolverSettings):
-    linear_solver = LINEAR_SOLVERS[settings.linear_solver]()
-    # FusedKvaerno3 rejects a step whose two chord iterations have not converged instead
-    # of iterating on, so a looser κ saves steps there (see fused.py); diffrax's solvers
-    # keep their default, which measured the same as 0.1-0.5 for them.
-    kappa = {"kappa": 0.1} if settings.solver == "FusedKvaerno3" else {}
-    root_finder = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)(
-        linear_solver=linear_solver, **kappa
+def make_solver(structure: Structure, numbers: Numbers):
+    """The structure's diffrax solver, its chord iteration's tolerances those of the
+    step-size controller and its κ `numbers.kappa` (see `settings.DEFAULT_KAPPA`)."""
+    root_finder = diffrax.VeryChord(
+        rtol=numbers.rtol,
+        atol=numbers.atol,
+        kappa=numbers.kappa,
+        linear_solver=LINEAR_SOLVERS[structure.linear_solver](),
     )
-    return SOLVERS[settings.solver](root_finder=root_finder)
+    return SOLVERS[structure.solver](root_finder=root_finder)
+
+
+def make_controller(numbers: Numbers):
+    """The PI step-size controller of `numbers` (traced coefficients and bounds)."""
+    return diffrax.PIDController(
+        rtol=numbers.rtol,
+        atol=numbers.atol,
+        dtmax=numbers.dt_max,
+        pcoeff=numbers.pcoeff,
+        icoeff=numbers.icoeff,
+    )
+
+
+def term(model: friction.FrictionModel) -> diffrax.ODETerm:
+    """The scaled vector field of `cylinder.py` with `model`, args = the parameters."""
+    return diffrax.ODETerm(lambda t, y, params: cylinder.scaled_rates(t, y, params, model))
 
 
 class _OptimistixWithStageAdjoint:
@@ -118,45 +136,39 @@ def _hold_after(ts, ys, t_end, y_end):
     return held_t, held_y
 
 
-def solve(params: Params, settings: SolverSettings) -> RawSolution:
+def solve(params: Params, structure: Structure, numbers: Numbers) -> RawSolution:
     """Integrate one member from rest; never raises on a solver failure (status instead)."""
-    model = friction.get(settings.friction)
+    model = friction.get(structure.friction)
     scale = cylinder.state_scale(params)
     zero = jnp.zeros_like(jnp.asarray(params.m, dtype=float))
-    limit = settings.stop_fraction * cylinder.stroke(params)
-    ts = jnp.linspace(0.0, settings.t1, settings.n_save)
+    limit = numbers.stop_fraction * cylinder.stroke(params)
+    ts = jnp.linspace(0.0, numbers.t1, structure.n_save)
     # Metrics come from the solver's own steps (dense where the transient is fast, and
     # cheap to store: one row per step); uniform samples only when a trajectory is wanted.
     # The four states of a step are saved as one (4,) row: under `vmap` each saved leaf is
     # a scatter into its buffer per step, and 2 scatters (t, row) instead of 5 measured
     # 0.6× the cost of a step (`benchmarks/profile_step.py`).
     subs = [diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(steps=True, fn=_stack_state)]
-    if settings.n_save:
+    if structure.n_save:
         subs.append(diffrax.SubSaveAt(ts=ts))
     adjoint = (
         diffrax.ForwardMode()
-        if settings.adjoint == "forward"
+        if structure.adjoint == "forward"
         else diffrax.RecursiveCheckpointAdjoint()
     )
-    with _stage_tangents_by(LINEAR_SOLVERS[settings.linear_solver]()):
+    with _stage_tangents_by(LINEAR_SOLVERS[structure.linear_solver]()):
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(lambda t, y, args: cylinder.scaled_rates(t, y, args[0], model)),
-            _make_solver(settings),
+            make_solver(structure, numbers),
             t0=0.0,
-            t1=settings.t1,
+            t1=numbers.t1,
             dt0=None,
             y0=(zero, zero, zero, zero),
             args=(params, limit),
             saveat=diffrax.SaveAt(subs=subs),
-            stepsize_controller=diffrax.PIDController(
-                rtol=settings.rtol,
-                atol=settings.atol,
-                dtmax=settings.dt_max,
-                pcoeff=settings.pcoeff,
-                icoeff=settings.icoeff,
-            ),
-            event=diffrax.Event(_end_of_stroke, root_finder=optx.Newton(rtol=1e-10, atol=1e-10)),
-            max_steps=settings.max_steps,
+            stepsize_controller=make_controller(numbers),
+            event=diffrax.Event(_end_of_stroke, root_finder=EVENT_ROOT_FINDER),
+            max_steps=structure.max_steps,
             adjoint=adjoint,
             throw=False,
         )
@@ -168,7 +180,7 @@ def solve(params: Params, settings: SolverSettings) -> RawSolution:
     rows = tuple(sol.ys[1][:, i] for i in range(4))
     step_ys = tuple(jnp.concatenate([jnp.zeros(1), y]) for y in unscale(rows))
     step_ts, step_ys = _hold_after(step_ts, step_ys, t_end, y_end)
-    if settings.n_save:
+    if structure.n_save:
         _, ys = _hold_after(sol.ts[2], unscale(sol.ys[2]), t_end, y_end)
     else:
         ys = tuple(jnp.zeros(0) for _ in range(4))

@@ -31,11 +31,11 @@ from ..solver.member import run_member
 from ..solver.settings import SolverSettings
 from ..sweep.config import (
     ConfigError,
-    _check_keys,
-    _choice,
-    _number,
-    _simulation,
+    check_keys,
+    choice,
+    number,
     parse_base,
+    parse_simulation,
     read_toml,
 )
 
@@ -64,10 +64,10 @@ def load_design(path: str | Path) -> DesignConfig:
     """Read and validate a design config (TOML); `ConfigError` names the file and key."""
     path = Path(path)
     raw = read_toml(path)
-    _check_keys(path, "", raw, ("design", "bounds", "base", "simulation", "data"))
+    check_keys(path, "", raw, ("design", "bounds", "base", "simulation", "data"))
     design = raw.get("design", {})
-    _check_keys(path, "design.", design, _DESIGN_KEYS)
-    kind = _choice(path, "design.kind", design.get("kind"), KINDS)
+    check_keys(path, "design.", design, _DESIGN_KEYS)
+    kind = choice(path, "design.kind", design.get("kind"), KINDS)
     base = parse_base(path, raw)
     start = Params.from_mapping(base)
 
@@ -85,8 +85,8 @@ def load_design(path: str | Path) -> DesignConfig:
             raise ConfigError(
                 path, f"bounds.{name}", "missing: every fitted parameter needs bounds"
             )
-        low = _number(path, f"bounds.{name}.low", table.get("low"))
-        high = _number(path, f"bounds.{name}.high", table.get("high"))
+        low = number(path, f"bounds.{name}.low", table.get("low"))
+        high = number(path, f"bounds.{name}.high", table.get("high"))
         if not 0 < low < high:
             raise ConfigError(path, f"bounds.{name}", f"need 0 < low < high, got {low}, {high}")
         value = float(getattr(start, name))
@@ -107,10 +107,10 @@ def load_design(path: str | Path) -> DesignConfig:
         fit=fit,
         bounds=bounds,
         base=base,
-        simulation=_simulation(path, raw.get("simulation", {})),
-        starts=_number(path, "design.starts", design.get("starts", 4), integer=True),
-        seed=_number(path, "design.seed", design.get("seed", 0), integer=True),
-        max_steps=_number(path, "design.max_steps", design.get("max_steps", 50), integer=True),
+        simulation=parse_simulation(path, raw.get("simulation", {})),
+        starts=number(path, "design.starts", design.get("starts", 4), integer=True),
+        seed=number(path, "design.seed", design.get("seed", 0), integer=True),
+        max_steps=number(path, "design.max_steps", design.get("max_steps", 50), integer=True),
     )
     if common["starts"] < 1:
         raise ConfigError(path, "design.starts", "must be at least 1")
@@ -118,7 +118,7 @@ def load_design(path: str | Path) -> DesignConfig:
         if not fit:
             raise ConfigError(path, "design.fit", "calibrate needs at least one parameter")
         data = raw.get("data", {})
-        _check_keys(path, "data.", data, ("times",))
+        check_keys(path, "data.", data, ("times",))
         times = data.get("times")
         gates = common["simulation"].gates
         if not isinstance(times, list) or not any(isinstance(t, list) and t for t in times):
@@ -127,13 +127,13 @@ def load_design(path: str | Path) -> DesignConfig:
             raise ConfigError(
                 path, "data.times", f"{len(times)} lists of times for {len(gates)} gate pairs"
             )
-        measured = tuple(tuple(_number(path, "data.times", v) for v in t) for t in times)
+        measured = tuple(tuple(number(path, "data.times", v) for v in t) for t in times)
         return DesignConfig(**common, measured=measured)
     if adjust is None or "target_v_plateau" not in design:
         raise ConfigError(path, "design", "target needs adjust = NAME and target_v_plateau")
     if adjust in fit:
         raise ConfigError(path, "design.fit", f"'{adjust}' is the adjusted parameter")
-    target = _number(path, "design.target_v_plateau", design["target_v_plateau"])
+    target = number(path, "design.target_v_plateau", design["target_v_plateau"])
     if not target > 0:
         raise ConfigError(path, "design.target_v_plateau", "must be positive")
     return DesignConfig(**common, adjust=adjust, target_v_plateau=target)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..solver.sensitivity import derivative_name
+from ..solver.columns import derivative_name
 
 
 def sobol_indices(table: pd.DataFrame, config, metric: str) -> dict:

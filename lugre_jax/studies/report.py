@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from .. import plots
-from ..solver.sensitivity import elasticity_name
+from ..solver.columns import elasticity_name
 
 
 def _elasticity_summary(table: pd.DataFrame, metric: str, wrt) -> pd.DataFrame:

@@ -1,7 +1,7 @@
 """Sweeps: config → members → chunks → solve → metrics → store → plots.
 
-Names are imported on first use (PEP 562): a worker process imports `sweep.executors` and
-`sweep.task` only, not pandas' and SciPy's share of the engine, so it starts sooner.
+Names are imported on first use (PEP 562): a worker process imports `sweep.workers` and
+`sweep.session` only, not pandas' and SciPy's share of the engine, so it starts sooner.
 """
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ _PUBLIC = {
     "run_sweep": "engine",
     "members": "sampling",
     "StoreError": "store",
+    "SizeError": "size",
 }
 __all__ = ["ConfigError", "SweepConfig", "load_config", "SweepInterrupted", "run_sweep",
-           "members", "StoreError"]  # fmt: skip  # noqa: RUF022
+           "members", "StoreError", "SizeError"]  # fmt: skip  # noqa: RUF022
 
 
 __getattr__ = lazy_getattr(__name__, _PUBLIC)
@@ -30,4 +31,5 @@ if TYPE_CHECKING:
     from .config import ConfigError, SweepConfig, load_config
     from .engine import SweepInterrupted, run_sweep
     from .sampling import members
+    from .size import SizeError
     from .store import StoreError

@@ -15,12 +15,13 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from ..model.params import ALL_NAMES, ParameterError, Params, suggest
+from ..model.names import ALL_NAMES, DEFAULTS, FRICTION_MODELS, physical_problems, suggest
 from ..solver.settings import SOLVER_NAMES, SolverSettings
 
 METHODS = ("grid", "random", "lhs", "sobol", "table")
 SCALES = ("linear", "log")
 ORDERS = ("cost", "none")
+BATCHING = ("slots", "chunks")
 
 _TABLES = ("sweep", "base", "params", "simulation", "execution", "sensitivity")
 _SWEEP_KEYS = ("method", "n", "seed", "file")
@@ -29,7 +30,8 @@ _SIMULATION_KEYS = (
     "t1", "rtol", "atol", "solver", "max_steps", "gates", "n_save", "dt_max", "stop_fraction",
     "friction",
 )  # fmt: skip
-_EXECUTION_KEYS = ("chunk_size", "workers", "order", "retry_max_steps")
+_EXECUTION_KEYS = ("batching", "width", "segment", "chunk_size", "workers", "order",
+                   "retry_max_steps")  # fmt: skip
 _SENSITIVITY_KEYS = ("metrics", "wrt", "global")
 GLOBAL_METHODS = ("sobol",)
 
@@ -57,16 +59,21 @@ class ParamSpec:
 
 @dataclasses.dataclass(frozen=True)
 class Execution:
-    """How the members are run: see the README for the measured defaults.
+    """How the members are run (docs/sweeps.md has the measured defaults).
 
-    - `chunk_size`: members per compiled, vmapped solve (the last chunk is padded).
-    - `workers`: processes solving chunks, this one included where it can (it then
-      spawns `workers - 1`); 0 solves in this process.
-    - `order`: "cost" groups members of similar predicted cost into the same chunk.
+    - `batching`: "slots" (continuous batching: `width` slots, each refilled with the next
+      member as soon as its member ends) or "chunks" (`chunk_size` members per vmapped
+      `diffeqsolve`, run until the slowest of them ends).
+    - `segment`: members handed to a worker at once (its results are saved per segment).
+    - `workers`: worker processes; 0 solves in this process.
+    - `order`: "cost": the most expensive members (predicted) first; "none": as generated.
     - `retry_max_steps`: step budget of the second pass for members that hit
       `simulation.max_steps` in the first pass (0 = no retry).
     """
 
+    batching: str = "slots"
+    width: int = 256
+    segment: int = 2048
     chunk_size: int = 256
     workers: int = 2
     order: str = "cost"
@@ -105,12 +112,19 @@ class SweepConfig:
     def varied(self) -> tuple[str, ...]:
         return tuple(spec.name for spec in self.params)
 
-    def base_params(self) -> Params:
+    def base_params(self):
+        """The shared parameters as a `Params` (imports JAX; `base_values` does not)."""
+        from ..model.params import Params
+
         return Params.from_mapping(self.base)
+
+    def base_values(self) -> dict[str, float]:
+        """Every parameter's value shared by all members: Table 1 with `[base]` applied."""
+        return {**DEFAULTS, **self.base}
 
     def resolved(self) -> dict[str, Any]:
         """Everything that determines the results, as plain JSON-able data."""
-        sim = {f.name: getattr(self.simulation, f.name) for f in dataclasses.fields(SolverSettings)}
+        sim = dataclasses.asdict(self.simulation)
         sim["gates"] = [list(g) for g in self.simulation.gates]
         return {
             "sweep": {"method": self.method, "n": self.n, "seed": self.seed,
@@ -128,15 +142,17 @@ class SweepConfig:
     def sha256(self) -> str:
         """Hash of what determines the values of the results (not how they are run).
 
-        `workers` is left out: it changes where chunks run, not their values.
+        `workers` and `segment` are left out: they change where and in which calls members
+        run, not their values.
         """
         resolved = self.resolved()
-        resolved["execution"].pop("workers")
+        for key in ("workers", "segment"):
+            resolved["execution"].pop(key)
         text = json.dumps(resolved, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _check_keys(path, prefix: str, table: dict, allowed: tuple[str, ...]) -> None:
+def check_keys(path, prefix: str, table: dict, allowed: tuple[str, ...]) -> None:
     for key in table:
         if key not in allowed:
             close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.5)
@@ -146,7 +162,7 @@ def _check_keys(path, prefix: str, table: dict, allowed: tuple[str, ...]) -> Non
             )
 
 
-def _choice(path, key: str, value: Any, choices: tuple[str, ...]) -> str:
+def choice(path, key: str, value: Any, choices: tuple[str, ...]) -> str:
     if value not in choices:
         close = difflib.get_close_matches(str(value), choices, n=1)
         hint = f" (did you mean '{close[0]}'?)" if close else ""
@@ -154,7 +170,7 @@ def _choice(path, key: str, value: Any, choices: tuple[str, ...]) -> str:
     return value
 
 
-def _number(path, key: str, value: Any, *, integer: bool = False) -> float:
+def number(path, key: str, value: Any, *, integer: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(path, key, f"must be a number, got {value!r}")
     if integer and not (isinstance(value, int) or float(value).is_integer()):
@@ -170,7 +186,7 @@ def _param_spec(path, name: str, table: Any, method: str) -> ParamSpec:
         raise ConfigError(path, key, f"unknown parameter{suggest(name)}")
     if not isinstance(table, dict):
         raise ConfigError(path, key, "must be a table with low/high (or values)")
-    _check_keys(path, f"{key}.", table, _PARAM_KEYS)
+    check_keys(path, f"{key}.", table, _PARAM_KEYS)
     scale = table.get("scale", "linear")
     if scale not in SCALES:
         raise ConfigError(
@@ -182,13 +198,13 @@ def _param_spec(path, name: str, table: Any, method: str) -> ParamSpec:
             raise ConfigError(path, f"{key}.values", "explicit values are for method = 'grid'")
         if not isinstance(values, list) or not values:
             raise ConfigError(path, f"{key}.values", "must be a non-empty list of numbers")
-        nums = tuple(_number(path, f"{key}.values", v) for v in values)
+        nums = tuple(number(path, f"{key}.values", v) for v in values)
         return ParamSpec(name=name, values=nums, scale=scale)
     for bound in ("low", "high"):
         if bound not in table:
             raise ConfigError(path, f"{key}.{bound}", "is missing")
-    low = _number(path, f"{key}.low", table["low"])
-    high = _number(path, f"{key}.high", table["high"])
+    low = number(path, f"{key}.low", table["low"])
+    high = number(path, f"{key}.high", table["high"])
     if not low < high:
         raise ConfigError(path, key, f"low must be below high, got low = {low:g}, high = {high:g}")
     if scale == "log" and low <= 0:
@@ -197,7 +213,7 @@ def _param_spec(path, name: str, table: Any, method: str) -> ParamSpec:
     if method == "grid":
         if "count" not in table:
             raise ConfigError(path, f"{key}.count", "grid needs values = [...] or count = K")
-        count = _number(path, f"{key}.count", table["count"], integer=True)
+        count = number(path, f"{key}.count", table["count"], integer=True)
         if count < 1:
             raise ConfigError(path, f"{key}.count", f"must be at least 1, got {count}")
     elif "count" in table:
@@ -205,21 +221,19 @@ def _param_spec(path, name: str, table: Any, method: str) -> ParamSpec:
     return ParamSpec(name=name, low=low, high=high, scale=scale, count=count)
 
 
-def _simulation(path, table: dict) -> SolverSettings:
-    _check_keys(path, "simulation.", table, _SIMULATION_KEYS)
+def parse_simulation(path, table: dict) -> SolverSettings:
+    check_keys(path, "simulation.", table, _SIMULATION_KEYS)
     kw: dict[str, Any] = {}
     for key in ("t1", "rtol", "atol", "dt_max", "stop_fraction"):
         if key in table:
-            kw[key] = _number(path, f"simulation.{key}", table[key])
+            kw[key] = number(path, f"simulation.{key}", table[key])
     for key in ("max_steps", "n_save"):
         if key in table:
-            kw[key] = _number(path, f"simulation.{key}", table[key], integer=True)
+            kw[key] = number(path, f"simulation.{key}", table[key], integer=True)
     if "solver" in table:
-        kw["solver"] = _choice(path, "simulation.solver", table["solver"], SOLVER_NAMES)
+        kw["solver"] = choice(path, "simulation.solver", table["solver"], SOLVER_NAMES)
     if "friction" in table:
-        from ..model.friction import MODELS
-
-        kw["friction"] = _choice(path, "simulation.friction", table["friction"], tuple(MODELS))
+        kw["friction"] = choice(path, "simulation.friction", table["friction"], FRICTION_MODELS)
     if "gates" in table:
         gates = table["gates"]
         ok = isinstance(gates, list) and all(isinstance(g, list) and len(g) == 2 for g in gates)
@@ -228,13 +242,13 @@ def _simulation(path, table: dict) -> SolverSettings:
                 path, "simulation.gates", "must be a list of [upper, lower] pairs [m]"
             )
         kw["gates"] = tuple(
-            (_number(path, "simulation.gates", a), _number(path, "simulation.gates", b))
+            (number(path, "simulation.gates", a), number(path, "simulation.gates", b))
             for a, b in gates
         )
     # Sweep defaults, chosen by `benchmarks/` on the four-parameter ranges: Kvaerno3 at
     # rtol = atol = 1e-6 is the cheapest variant whose worst v(t1) error against a tight
     # reference stays below 1e-5 (Kvaerno5 costs 1.8×), written out as one fused step
-    # (`fused.py`: the same method, compiled in 0.6× the time). No uniform samples: metrics come
+    # (`fused.py`: the same method, compiled faster). No uniform samples: metrics come
     # from the solver's steps. The first pass bounds a stuck member's cost; its budget of
     # 2048 steps (the four-parameter members need at most ~1500 at t1 = 2 s) measured 1.1×
     # the members/s of 4096, since every metric reduces over the (max_steps + 1) saved
@@ -249,28 +263,31 @@ def _simulation(path, table: dict) -> SolverSettings:
 
 
 def _execution(path, table: dict) -> Execution:
-    _check_keys(path, "execution.", table, _EXECUTION_KEYS)
+    check_keys(path, "execution.", table, _EXECUTION_KEYS)
     kw: dict[str, Any] = {}
-    for key, minimum in (("chunk_size", 1), ("workers", 0), ("retry_max_steps", 0)):
+    if "batching" in table:
+        kw["batching"] = choice(path, "execution.batching", table["batching"], BATCHING)
+    for key, minimum in (("width", 8), ("segment", 1), ("chunk_size", 1), ("workers", 0),
+                         ("retry_max_steps", 0)):  # fmt: skip
         if key in table:
-            kw[key] = _number(path, f"execution.{key}", table[key], integer=True)
+            kw[key] = number(path, f"execution.{key}", table[key], integer=True)
             if kw[key] < minimum:
                 raise ConfigError(path, f"execution.{key}", f"must be at least {minimum}")
     if "order" in table:
-        kw["order"] = _choice(path, "execution.order", table["order"], ORDERS)
+        kw["order"] = choice(path, "execution.order", table["order"], ORDERS)
     return Execution(**kw)
 
 
 def _sensitivity(path, table: dict, settings: SolverSettings, method: str, varied, table_file):
     from ..solver.metrics import metric_names
 
-    _check_keys(path, "sensitivity.", table, _SENSITIVITY_KEYS)
+    check_keys(path, "sensitivity.", table, _SENSITIVITY_KEYS)
     allowed = tuple(m for m in metric_names(settings) if m not in ("settled", "t_end"))
     metrics = table.get("metrics", ["v_plateau"])
     if not isinstance(metrics, list) or not metrics:
         raise ConfigError(path, "sensitivity.metrics", "must be a non-empty list of metric names")
     for name in metrics:
-        _choice(path, "sensitivity.metrics", name, allowed)
+        choice(path, "sensitivity.metrics", name, allowed)
     if "wrt" in table:
         wrt = table["wrt"]
         if not isinstance(wrt, list) or not wrt:
@@ -288,7 +305,7 @@ def _sensitivity(path, table: dict, settings: SolverSettings, method: str, varie
         wrt = list(varied)
     global_method = table.get("global")
     if global_method is not None:
-        _choice(path, "sensitivity.global", global_method, GLOBAL_METHODS)
+        choice(path, "sensitivity.global", global_method, GLOBAL_METHODS)
         if method != "sobol":
             raise ConfigError(path, "sensitivity.global", "global = 'sobol' needs method = 'sobol'")
     return Sensitivity(tuple(metrics), tuple(dict.fromkeys(wrt)), global_method)
@@ -310,11 +327,10 @@ def parse_base(path, raw: dict[str, Any]) -> dict[str, float]:
     for name, value in raw.get("base", {}).items():
         if name not in ALL_NAMES:
             raise ConfigError(path, f"base.{name}", f"unknown parameter{suggest(name)}")
-        base[name] = _number(path, f"base.{name}", value)
-    try:
-        Params.from_mapping(base)
-    except ParameterError as exc:
-        raise ConfigError(path, "base", str(exc)) from None
+        base[name] = number(path, f"base.{name}", value)
+    problems = physical_problems({**DEFAULTS, **base})
+    if problems:
+        raise ConfigError(path, "base", problems[0])
     return base
 
 
@@ -334,14 +350,14 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Sw
 
 def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepConfig:
     path = Path(path)
-    _check_keys(path, "", raw, _TABLES)
+    check_keys(path, "", raw, _TABLES)
     for table in _TABLES:
         if table in raw and not isinstance(raw[table], dict):
             raise ConfigError(path, table, "must be a table")
     sweep = raw.get("sweep", {})
-    _check_keys(path, "sweep.", sweep, _SWEEP_KEYS)
-    method = _choice(path, "sweep.method", sweep.get("method", "sobol"), METHODS)
-    seed = _number(path, "sweep.seed", sweep.get("seed", 0), integer=True)
+    check_keys(path, "sweep.", sweep, _SWEEP_KEYS)
+    method = choice(path, "sweep.method", sweep.get("method", "sobol"), METHODS)
+    seed = number(path, "sweep.seed", sweep.get("seed", 0), integer=True)
 
     base = parse_base(path, raw)
     specs = tuple(_param_spec(path, name, t, method) for name, t in raw.get("params", {}).items())
@@ -363,7 +379,7 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
 
     if method == "grid":
         n = math.prod(len(s.values) if s.values else s.count for s in specs)
-        if "n" in sweep and _number(path, "sweep.n", sweep["n"], integer=True) != n:
+        if "n" in sweep and number(path, "sweep.n", sweep["n"], integer=True) != n:
             raise ConfigError(path, "sweep.n", f"grid has {n} members (product of counts), "
                               f"got n = {sweep['n']}")  # fmt: skip
     elif method == "table":
@@ -371,11 +387,11 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
     else:
         if "n" not in sweep:
             raise ConfigError(path, "sweep.n", f"method = '{method}' needs n (members)")
-        n = _number(path, "sweep.n", sweep["n"], integer=True)
+        n = number(path, "sweep.n", sweep["n"], integer=True)
         if n < 1:
             raise ConfigError(path, "sweep.n", f"must be at least 1, got {n}")
 
-    simulation = _simulation(path, raw.get("simulation", {}))
+    simulation = parse_simulation(path, raw.get("simulation", {}))
     sensitivity = None
     if "sensitivity" in raw:
         varied = tuple(s.name for s in specs)

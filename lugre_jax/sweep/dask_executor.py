@@ -15,14 +15,16 @@ import uuid
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
+import numpy as np
 from distributed import Client, KilledWorker, LocalCluster, WorkerPlugin, as_completed
 from distributed.core import rpc
 
-from .executors import worker_environment
+from ..runtime import worker_environment
 
 _TCP = re.compile(r"tcp://(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\[\]]+):(?P<port>\d{1,5})")
 _LOCAL = re.compile(r"local:(?P<workers>\d+)")
 _PLUGIN_NAME = "lugre-jax-runtime"
+IN_FLIGHT_PER_THREAD = 2
 
 
 class SchedulerError(Exception):
@@ -210,6 +212,60 @@ class DaskExecutor:
         finally:
             if outstanding and not self._closed:  # terminate() may have closed the client
                 self.client.cancel(list(outstanding.values()))
+
+    def run(self, spec, segments) -> Iterator[Any]:
+        """Solve `segments` as Dask tasks (each a whole segment, run to its end on one
+        worker: `session.solve_segment`); yield their rows as they complete.
+
+        At most `IN_FLIGHT_PER_THREAD` tasks per worker thread are outstanding, so the
+        client holds a bounded part of a sweep of any size. A segment whose workers kept
+        dying (Dask's `KilledWorker`) is solved again in halves, down to the member,
+        which then gets status `solver_failed`.
+        """
+        from .executors import failed
+        from .session import solve_segment
+
+        token = uuid.uuid4().hex  # keys unique per call: sweeps may share a scheduler
+        source = iter(segments)
+        counter = 0
+        waiting: dict[str, Any] = {}
+        completed = as_completed(loop=self.client.loop)
+
+        def submit(segment):
+            nonlocal counter
+            key = f"segment-{counter}-{token}"
+            counter += 1
+            waiting[key] = segment
+            completed.add(self.client.submit(solve_segment, spec, segment, pure=False, key=key))
+
+        threads = max(1, sum(w["nthreads"] for w in self.client.scheduler_info(
+            n_workers=-1)["workers"].values()))  # fmt: skip
+        for _ in range(IN_FLIGHT_PER_THREAD * threads):
+            segment = next(source, None)
+            if segment is None:
+                break
+            submit(segment)
+        try:
+            for future in completed:
+                segment = waiting.pop(future.key)
+                try:
+                    rows = self._result(future, future.key)
+                except ChunkLostError:
+                    if len(segment) == 1:
+                        yield failed(spec, segment)
+                    else:
+                        half = np.arange(len(segment)) < len(segment) // 2
+                        submit(segment.take(half))
+                        submit(segment.take(~half))
+                    continue
+                yield rows
+                nxt = next(source, None)
+                if nxt is not None:
+                    submit(nxt)
+        finally:
+            if waiting and not self._closed:
+                self.client.cancel([f for f in self.client.futures.values()
+                                    if f.key in waiting])  # fmt: skip
 
     def _result(self, future, name: str) -> Any:
         if future.cancelled():

@@ -1,4 +1,9 @@
-"""The sweep engine: config → members → chunks → solve (executor) → rows → store → plots."""
+"""The sweep engine: config → members → segments → solve (executor) → rows → store → table
+→ plots, in bounded memory for a sweep of any size.
+
+This process coordinates and imports no JAX: the members are generated, ordered and
+handed out a block at a time, and each worker's rows are saved as they come back.
+"""
 
 from __future__ import annotations
 
@@ -9,20 +14,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
-from ..solver import metrics as metrics_mod
-from ..solver.sensitivity import derivative_name, elasticity_name
-from ..solver.status import Status, labels
-from . import chunks as chunks_mod
+from ..solver.status import Status
+from . import queue as queue_mod
 from . import sampling
+from .assemble import assemble
 from .config import SweepConfig
 from .executors import Executor, make_executor
 from .provenance import provenance
+from .session import Rows, SessionSpec
+from .size import check_size
 from .store import SweepStore, atomic_write_json
-from .task import ChunkResult, ChunkTask, solve_chunk, worth_solving_here
 
-RETRY_CHUNK_SIZE = 16  # members that exhausted the first budget: few, and slow
+RETRY_WIDTH = 16  # slots of the second pass: few members, and slow ones
+RETRY_SEGMENT = 256
 
 
 class SweepInterrupted(Exception):
@@ -31,26 +36,39 @@ class SweepInterrupted(Exception):
     def __init__(self, store: SweepStore, done: int, total: int):
         self.store, self.done, self.total = store, done, total
         super().__init__(
-            f"interrupted: {done} of {total} chunks saved in {store.root}; continue with --resume"
+            f"interrupted: {done} of {total} members saved in {store.root}; "
+            "continue with --resume"
         )
+
+
+class WriteFailed(Exception):
+    """A result could not be written (a full disk, a lost mount): what was saved stays."""
 
 
 @dataclasses.dataclass
 class SweepResult:
-    table: pd.DataFrame
+    table: Any  # pandas.DataFrame, or None when the results are a partitioned dataset
     run: dict[str, Any]
     store: SweepStore
 
 
-def _rows(result: ChunkResult, values: dict[str, np.ndarray], pass_name: str) -> pd.DataFrame:
-    columns = dict(result.columns)
-    rows = pd.DataFrame({"member": columns.pop("member")})
-    for name, v in values.items():
-        rows[name] = v
-    for name, v in columns.items():
-        rows[name] = labels(v) if name == "status" else v
-    rows["pass"] = pass_name
-    return rows
+def session_spec(config: SweepConfig, *, retry: bool = False) -> SessionSpec:
+    """What the workers need to solve `config`'s members (or its second pass)."""
+    ex, sens = config.execution, config.sensitivity
+    settings = config.simulation
+    width, segment = (ex.width, ex.segment) if ex.batching == "slots" else (ex.chunk_size,
+                                                                         ex.segment)  # fmt: skip
+    if retry:
+        settings = dataclasses.replace(settings, max_steps=ex.retry_max_steps)
+        width, segment = RETRY_WIDTH, RETRY_SEGMENT
+    return SessionSpec(
+        settings=settings,
+        base=tuple(sorted(config.base.items())),
+        sensitivity=None if sens is None else (sens.metrics, sens.wrt),
+        batching=ex.batching,
+        width=width,
+        segment=segment,
+    )
 
 
 class _Progress:
@@ -71,24 +89,47 @@ class _Progress:
             self.bar.close()
 
 
-def _run_tasks(executor: Executor, tasks, store: SweepStore, values, pass_name, progress, total):
-    """Solve tasks, saving each chunk as soon as it returns; Ctrl-C stops cleanly."""
-    seconds = []
+class _Stats:
+    def __init__(self):
+        self.rows = self.slot_steps = self.member_steps = 0
+        self.seconds = []
+
+    def add(self, rows: Rows) -> None:
+        self.rows += len(rows)
+        self.slot_steps += rows.slot_steps
+        self.member_steps += rows.member_steps
+        self.seconds.append(rows.seconds)
+
+    def lockstep(self) -> float | None:
+        return self.slot_steps / self.member_steps if self.member_steps else None
+
+
+def _save(store: SweepStore, pass_name: str, rows: Rows) -> None:
+    columns = {"member": rows.columns["member"], **rows.values,
+               **{k: v for k, v in rows.columns.items() if k != "member"}}  # fmt: skip
     try:
-        results = executor.map_unordered(solve_chunk, tasks, local=worth_solving_here)
-        for result in results:
-            store.write_chunk(result.name, _rows(result, values[result.name], pass_name))
-            seconds.append(result.seconds)
-            progress.update(len(result.columns["member"]))
-    except KeyboardInterrupt:
-        executor.terminate()
-        progress.close()
-        raise SweepInterrupted(store, len(store.done()), total) from None
-    except BaseException:
-        # A lost scheduler or chunk: what finished is saved; stop the rest now.
-        executor.terminate()
-        raise
-    return seconds
+        store.write_part(pass_name, columns)
+    except OSError as exc:
+        raise WriteFailed(f"writing {store.parts_dir} failed: {exc}") from exc
+
+
+def _solve_pass(executor, spec, segments, store, pass_name, bar, stats) -> None:
+    for rows in executor.run(spec, segments):
+        stats.add(rows)
+        if len(rows):
+            _save(store, pass_name, rows)
+            bar.update(len(rows))
+
+
+def _stuck(store: SweepStore, config: SweepConfig, members: int) -> np.ndarray:
+    """The members whose first-pass row says `max_steps` and that have no second-pass row."""
+    stuck = np.zeros(members, bool)
+    if config.execution.retry_max_steps <= config.simulation.max_steps:
+        return stuck
+    for table in store.read_parts("main", columns=["member", "status"]):
+        status = table["status"].to_numpy()
+        stuck[table["member"].to_numpy()[status == int(Status.MAX_STEPS)]] = True
+    return stuck & ~store.done(members, "retry")
 
 
 def run_sweep(
@@ -102,132 +143,125 @@ def run_sweep(
 ) -> SweepResult:
     """Run every member of `config` into `out_dir` (see `store.py` for the layout).
 
-    Raises `ConfigError` (bad members) and `StoreError` (DIR in use) before writing
-    anything; `SweepInterrupted` on Ctrl-C after saving the finished chunks.
+    Raises `ConfigError` (bad or non-physical members), `SizeError` (too large for this
+    machine) and `StoreError` (DIR unusable or in use) before writing anything;
+    `SweepInterrupted` on Ctrl-C and `WriteFailed` on a failed write, both after saving
+    the finished members.
     """
     started = dt.datetime.now(dt.UTC)
     t0 = time.perf_counter()
-    members = sampling.members(config)
+    members = sampling.count(config)
+    sizing = check_size(config, members, out_dir)
     sha = config.sha256()
     store = SweepStore(out_dir)
-    store.check(sha, len(members), resume=resume)
-
-    base = config.base_params()
-    execution = config.execution
-    main_chunks = chunks_mod.plan(members, base, execution.chunk_size, order=execution.order)
-    store.create({"config_sha256": sha, "members": len(members), "chunks": len(main_chunks),
-                  "config": config.resolved()})  # fmt: skip
-    done = store.done()
+    store.check(sha, members, resume=resume)
     own_executor = executor is None
-    executor = make_executor(execution.workers) if own_executor else executor
-
-    sens = config.sensitivity
-    sens_spec = None if sens is None else (sens.metrics, sens.wrt)
-
-    def tasks_for(chunk_list, settings, size):
-        return [
-            ChunkTask(c.name, c.members, c.values, dict(config.base), settings, size, sens_spec)
-            for c in chunk_list
-            if c.name not in done
-        ]
-
-    values = {c.name: c.values for c in main_chunks}
-    size = chunk_shape(len(members), execution.chunk_size)
-    # Most expensive chunks first (the plan is ordered by predicted cost), so the workers
-    # finish together instead of one running the slowest chunk alone at the end.
-    todo = tasks_for(main_chunks[::-1], config.simulation, size)
-    already = sum(len(c.members) for c in main_chunks if c.name in done)
-    bar = _Progress(len(members), already, progress)
-    solve_started = time.perf_counter()
+    # Started now: the workers import JAX and load the compiled solve while this process
+    # generates and checks the members.
+    executor = make_executor(config.execution.workers) if own_executor else executor
     try:
-        seconds = _run_tasks(executor, todo, store, values, "main", bar, len(main_chunks))
-        first = store.read_chunks("chunk")
-
-        # Second pass: members that ran out of steps get a larger budget in small chunks,
-        # so a stuck member never holds up a full chunk for long.
-        retry_table = _retry_members(first, members, config)
-        retried = 0
-        if len(retry_table):
-            settings = dataclasses.replace(config.simulation, max_steps=execution.retry_max_steps)
-            retry_chunks = chunks_mod.plan(retry_table, base, RETRY_CHUNK_SIZE, order="none",
-                                           prefix="retry")  # fmt: skip
-            values.update({c.name: c.values for c in retry_chunks})
-            retried = len(retry_table)
-            retry_tasks = tasks_for(retry_chunks, settings, RETRY_CHUNK_SIZE)
-            total = len(main_chunks) + len(retry_chunks)
-            seconds += _run_tasks(executor, retry_tasks, store, values, "retry", bar, total)
-    finally:
-        bar.close()
+        sampling.check(config)
+        store.lock()
+    except BaseException:
         if own_executor:
-            executor.close()
-    solve_seconds = time.perf_counter() - solve_started
+            executor.terminate()
+        raise
+    try:
+        store.create({"config_sha256": sha, "members": members, "config": config.resolved()})
+        done = store.done(members)
+        already = int(done.sum())
+        base = config.base_values()
+        spec = session_spec(config)
+        stats = _Stats()
+        bar = _Progress(members, already, progress)
+        setup_seconds = time.perf_counter() - t0
+        solve_started = time.perf_counter()
+        retried = 0
+        try:
+            blocks = sampling.blocks(config)
+            segments = queue_mod.segments(blocks, base, spec.segment,
+                                          order=config.execution.order, skip=done,
+                                          total=members - already,
+                                          workers=_workers(executor))  # fmt: skip
+            _solve_pass(executor, spec, segments, store, "main", bar, stats)
+            # Second pass: members that ran out of steps, with a larger budget, in a narrow
+            # loop, so that a stuck member never holds the wide one up for long.
+            stuck = _stuck(store, config, members)
+            retried = int(stuck.sum())
+            if retried:
+                retry_spec = session_spec(config, retry=True)
+                segments = queue_mod.segments(sampling.blocks(config), base,
+                                              retry_spec.segment, order="none",
+                                              skip=~stuck)  # fmt: skip
+                _solve_pass(executor, retry_spec, segments, store, "retry", _Progress(
+                    0, 0, False), stats)  # fmt: skip
+        except KeyboardInterrupt:
+            executor.terminate()
+            raise SweepInterrupted(store, int(store.done(members).sum()), members) from None
+        except BaseException:
+            executor.terminate()  # a lost worker pool or scheduler: what finished is saved
+            raise
+        finally:
+            bar.close()
+            if own_executor:
+                executor.close()
+        solve_seconds = time.perf_counter() - solve_started
 
-    table = _assemble(store, members, config)
-    store.write_results(table)
-    counts = table["status"].value_counts().to_dict()
-    wall = time.perf_counter() - t0
-    run = {
-        "config_path": config.path,
-        "config_sha256": sha,
-        "config": config.resolved(),
-        "members": len(members),
-        "chunks": len(main_chunks),
-        "retried_members": retried,
-        "resumed": resume,
-        "solved_this_run": int(len(members) - already),
-        "started": started.isoformat(),
-        "finished": dt.datetime.now(dt.UTC).isoformat(),
-        "wall_seconds": wall,
-        "solve_seconds": solve_seconds,
-        "members_per_second": (len(members) - already) / solve_seconds if solve_seconds else None,
-        "chunk_seconds_median": float(np.median(seconds)) if seconds else None,
-        # Time inside the solves (first chunk per worker includes loading the compiled
-        # function): members / (this / workers) is the engine's throughput without start-up.
-        "chunk_seconds_sum": float(np.sum(seconds)) if seconds else None,
-        "status_counts": {str(k): int(v) for k, v in counts.items()},
-        "executor": executor.describe(),
-        **provenance(),
-    }
-    if sens is not None and sens.global_method:
-        from ..studies.global_sensitivity import analyse
+        assemble_started = time.perf_counter()
+        table, counts, where = assemble(store, config, members, sizing)
+        assemble_seconds = time.perf_counter() - assemble_started
+        solved = members - already
+        run = {
+            "config_path": config.path,
+            "config_sha256": sha,
+            "config": config.resolved(),
+            "members": members,
+            "results": str(where),
+            "retried_members": retried,
+            "resumed": resume,
+            "solved_this_run": int(solved),
+            "started": started.isoformat(),
+            "members_per_second": solved / solve_seconds if solve_seconds and solved else None,
+            "lockstep": stats.lockstep(),
+            "slot_steps": stats.slot_steps,
+            "member_steps": stats.member_steps,
+            "segment_seconds_median": float(np.median(stats.seconds)) if stats.seconds else None,
+            "status_counts": counts,
+            "executor": executor.describe(),
+            **provenance(),
+        }
+        sens = config.sensitivity
+        if sens is not None and sens.global_method and table is not None:
+            from ..studies.global_sensitivity import analyse
 
-        atomic_write_json(store.root / "global_sensitivity.json", analyse(table, config))
-    store.write_run(run)
-    if plots:
-        from .. import plots as plots_mod
+            atomic_write_json(store.root / "global_sensitivity.json", analyse(table, config))
+        plot_seconds = 0.0
+        if plots and table is not None:
+            plot_started = time.perf_counter()
+            from .. import plots as plots_mod
 
-        plots_mod.sweep_figures(table, sampling.varied_names(members), store.plots_dir,
-                                log_names=_log_names(config))  # fmt: skip
-    return SweepResult(table, run, store)
+            plots_mod.sweep_figures(table, sampling.varied_names(config), store.plots_dir,
+                                    log_names=_log_names(config),
+                                    sensitivity=config.sensitivity)  # fmt: skip
+            plot_seconds = time.perf_counter() - plot_started
+        run["seconds"] = {
+            "setup": setup_seconds, "solve": solve_seconds, "assemble": assemble_seconds,
+            "plots": plot_seconds, "total": time.perf_counter() - t0,
+        }  # fmt: skip
+        run["wall_seconds"] = run["seconds"]["total"]
+        run["solve_seconds"] = solve_seconds
+        run["finished"] = dt.datetime.now(dt.UTC).isoformat()
+        store.write_run(run)
+        return SweepResult(table, run, store)
+    finally:
+        store.release()
 
 
-def chunk_shape(members: int, chunk_size: int) -> int:
-    """The padded batch size: `chunk_size`, or the next power of two for a small sweep."""
-    return min(chunk_size, 1 << max(members - 1, 0).bit_length())
-
-
-def _retry_members(first: pd.DataFrame, members: pd.DataFrame, config: SweepConfig):
-    if config.execution.retry_max_steps <= config.simulation.max_steps:
-        return members.iloc[:0]
-    stuck = first.loc[first["status"] == Status.MAX_STEPS.label, "member"]
-    return members[members["member"].isin(stuck)].reset_index(drop=True)
-
-
-def _assemble(store: SweepStore, members: pd.DataFrame, config: SweepConfig) -> pd.DataFrame:
-    """One row per member, in member order; a retried member's second-pass row wins."""
-    table = pd.concat([store.read_chunks("chunk"), store.read_chunks("retry")], ignore_index=True)
-    table = table.drop_duplicates("member", keep="last").sort_values("member")
-    table = table.reset_index(drop=True)
-    if len(table) != len(members) or not np.array_equal(table["member"], members["member"]):
-        raise RuntimeError(f"{store.root}: chunk files do not cover every member exactly once")
-    order = (["member"] + sampling.varied_names(members)
-             + list(metrics_mod.metric_names(config.simulation))
-             + ["status", "num_steps", "pass"])  # fmt: skip
-    sens = config.sensitivity
-    if sens is not None:
-        order += [derivative_name(m, p) for m in sens.metrics for p in sens.wrt]
-        order += [elasticity_name(m, p) for m in sens.metrics for p in sens.wrt]
-    return table[order]
+def _workers(executor) -> int:
+    """How many processes share the queue (for the sizes of its segments)."""
+    described = executor.describe()
+    threads = described.get("threads")
+    return int(threads or described.get("workers") or 1)
 
 
 def _log_names(config: SweepConfig) -> tuple[str, ...]:

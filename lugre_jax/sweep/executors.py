@@ -1,32 +1,43 @@
-"""Where chunks run: in this process, or in worker processes (Dask plugs in the same way).
+"""Where a sweep's segments are solved: in this process, in local worker processes
+(`workers.py`), or on a Dask cluster (`dask_executor.py`). All three take a `SessionSpec`
+and an iterable of segments, and yield `Rows` as members finish, each member once.
 
-One process keeps one core busy (XLA's while loops run on one thread), and `pmap` /
-`shard_map` over host devices fail inside lineax (REFERENCES.md), so the two cores are used
-by worker processes, each taking whole chunks.
+A failure stays with its members: when a segment raises, or a worker process dies (the
+OOM killer, SIGKILL), the members it held and had not returned are solved again; a member
+caught in two such failures is solved alone, and if it fails alone too it gets status
+`solver_failed`, while every other member is unaffected.
 """
 
 from __future__ import annotations
 
 import collections
-import contextlib
-import multiprocessing
-import os
-import queue
-import signal
-from collections.abc import Callable, Iterable, Iterator
+import dataclasses
+from collections.abc import Iterable, Iterator
 from typing import Any, Protocol
+
+import numpy as np
+
+from .session import Rows, Session, SessionSpec, failed_rows
+
+FAILURES_BEFORE_ISOLATION = 2
+
+
+@dataclasses.dataclass
+class Segment:
+    """Members to solve: their ids and the values of the varied parameters."""
+
+    member: np.ndarray  # int64 ids
+    values: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.member)
+
+    def take(self, mask: np.ndarray) -> Segment:
+        return Segment(self.member[mask], {k: v[mask] for k, v in self.values.items()})
 
 
 class Executor(Protocol):
-    """Runs `fn` over tasks and yields results as they complete (any order).
-
-    `local(task)`: whether this process may solve `task` itself cheaply; an executor may
-    use it while its workers start (`ProcessPool`) or ignore it.
-    """
-
-    def map_unordered(
-        self, fn: Callable, tasks: Iterable, local: Callable[[Any], bool] | None = None
-    ) -> Iterator[Any]: ...
+    def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]: ...
 
     def close(self) -> None: ...
 
@@ -35,12 +46,83 @@ class Executor(Protocol):
     def describe(self) -> dict[str, Any]: ...
 
 
-class InProcess:
-    """Solve chunks one after another in this process (no start-up cost)."""
+class Ledger:
+    """Who holds which members, and how often each member was caught in a failure."""
 
-    def map_unordered(self, fn, tasks, local=None):
-        for task in tasks:
-            yield fn(task)
+    def __init__(self):
+        self.held: dict[Any, dict[int, tuple[Segment, int]]] = collections.defaultdict(dict)
+        self.failures: collections.Counter = collections.Counter()
+
+    def give(self, holder, segment: Segment) -> None:
+        for i, m in enumerate(segment.member.tolist()):
+            self.held[holder][m] = (segment, i)
+
+    def returned(self, holder, rows: Rows) -> None:
+        """`rows` came back from `holder`: fill in their varied parameters, release them."""
+        held = self.held[holder]
+        places = [held.pop(m) for m in rows.columns["member"].tolist()]
+        if places:
+            names = places[0][0].values
+            rows.values = {k: np.asarray([s.values[k][i] for s, i in places]) for k in names}
+
+    def holds(self, holder) -> bool:
+        return bool(self.held.get(holder))
+
+    def fail(self, holder) -> tuple[Segment | None, Segment | None]:
+        """The members `holder` lost: (to solve again as usual, to solve alone)."""
+        lost = self.held.pop(holder, {})
+        if not lost:
+            return None, None
+        members = np.fromiter(lost, np.int64, len(lost))
+        first = next(iter(lost.values()))[0]
+        values = {k: np.asarray([lost[m][0].values[k][lost[m][1]] for m in members.tolist()])
+                  for k in first.values}  # fmt: skip
+        segment = Segment(members, values)
+        for m in members.tolist():
+            self.failures[m] += 1
+        alone = np.asarray([self.failures[m] >= FAILURES_BEFORE_ISOLATION
+                            for m in members.tolist()], bool)  # fmt: skip
+        again = segment.take(~alone) if (~alone).any() else None
+        return again, (segment.take(alone) if alone.any() else None)
+
+
+class InProcess:
+    """Solve every segment in this process, one after another (no start-up cost)."""
+
+    def __init__(self):
+        self.sessions: dict[SessionSpec, Session] = {}
+
+    def _session(self, spec: SessionSpec, fresh: bool = False) -> Session:
+        if fresh or spec not in self.sessions:
+            self.sessions[spec] = Session(spec)
+        return self.sessions[spec]
+
+    def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]:
+        ledger, pending, alone = Ledger(), collections.deque(), collections.deque()
+        source = iter(segments)
+        session = self._session(spec)
+        while True:
+            segment = pending.popleft() if pending else next(source, None)
+            try:
+                if segment is None:  # nothing more to take: run the slots to their end
+                    rows = session.finish()
+                else:
+                    ledger.give("here", segment)
+                    rows = session.solve(segment.member, segment.values)
+            except Exception:  # noqa: BLE001 - the members' failure, not the sweep's
+                again, lone = ledger.fail("here")
+                pending.extend(s for s in (again,) if s is not None)
+                alone.extend(s for s in (lone,) if s is not None)
+                session = self._session(spec, fresh=True)
+                continue
+            ledger.returned("here", rows)
+            yield rows
+            if segment is None and not pending:
+                break
+        for segment in alone:
+            for i in range(len(segment)):
+                yield solve_alone(self._session(spec, fresh=True), spec,
+                                  segment.take(np.arange(len(segment)) == i))  # fmt: skip
 
     def close(self):
         pass
@@ -52,171 +134,33 @@ class InProcess:
         return {"kind": "in-process", "workers": 1}
 
 
-# One XLA thread per worker: the solve is a sequential while loop, and two workers on two
-# cores would otherwise contend for each other's thread pools.
-WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
-WORKER_NICENESS = 5  # below the process that runs the sweep (see `ProcessPool`)
+def failed(spec: SessionSpec, segment: Segment) -> Rows:
+    """Rows of members that could not be solved (status `solver_failed`), with values."""
+    rows = failed_rows(spec, segment.member)
+    rows.values = dict(segment.values)
+    return rows
 
 
-def worker_environment() -> dict[str, str]:
-    """What a worker process needs in its environment before anything is imported there:
-    one XLA thread, and equinox's runtime checks as NaN, so that a failure inside a
-    member's solve becomes NaN and its status instead of an exception that takes the chunk
-    down, and so that `compiled.py` can export the traced solve. Equinox reads EQX_ON_ERROR
-    once, at import, and a spawned child imports it while unpickling its first function,
-    before any initializer runs: hence the environment, not the initializer."""
-    flags = os.environ.get("XLA_FLAGS", "").split()
-    named = {flag.split("=")[0] for flag in flags}
-    # Only flags not set already: the same flags in the same order give this process and
-    # its workers the same keys in the persistent compilation cache.
-    flags += [flag for flag in WORKER_XLA_FLAGS.split() if flag.split("=")[0] not in named]
-    return {
-        "XLA_FLAGS": " ".join(flags),
-        "EQX_ON_ERROR": os.environ.get("EQX_ON_ERROR", "nan"),
-    }
-
-
-@contextlib.contextmanager
-def _environment(values: dict[str, str]):
-    saved = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
+def solve_alone(session: Session, spec: SessionSpec, segment: Segment) -> Rows:
+    """One member in a fresh session, run to its end; its failure is its own status."""
     try:
-        yield
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
+        rows = Rows.concatenate([session.solve(segment.member, segment.values),
+                                 session.finish()])  # fmt: skip
+    except Exception:  # noqa: BLE001 - failed alone: this member's own status
+        return failed(spec, segment)
+    rows.values = dict(segment.values)
+    return rows
 
 
-def _init_worker(cache_dir: str | None) -> None:
-    # The parent handles Ctrl-C and terminates the pool; workers must not die half-way
-    # through writing a result back.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.nice(WORKER_NICENESS)
-    from ..runtime import configure
-
-    configure(cache_dir)
-
-
-def _ready(fn: Callable) -> int:
-    """A worker's first task, its process id: unpickling the argument `fn` has imported
-    its module (JAX and the solver), so the worker is ready for real tasks."""
-    del fn
-    return os.getpid()
-
-
-class ProcessPool:
-    """`workers` processes solving whole chunks: spawned ones (JAX is not fork-safe) and,
-    where it can, this one.
-
-    A spawned worker takes 1-3 s to import JAX and load the compiled solve. Where
-    `map_unordered`'s `local(task)` says so (the compiled solve is loaded or exported
-    already, or compiling it here exports it for the workers too), this process is one of
-    the `workers` and spawns one fewer:
-    - a sweep of at most `SOLVE_HERE_MAX` chunks is solved here alone and no worker is
-      started, since starting them costs more than they would save;
-    - a larger one starts `workers - 1` processes, but gives them no chunk before this
-      process has solved its first (on a cold cache: compiled and exported the solve once,
-      instead of once per worker at the same time, which measured 2× slower on 2 cores);
-      then this process takes the next chunk whenever it is free, as a worker does.
-    Each spawned worker is fed at most `PREFETCH` chunks ahead, so none sits in a queue
-    that a free process could take. With `helps=False` (or no `local`), this process only
-    hands out chunks to `workers` spawned processes.
-    """
-
-    PREFETCH = 2
-    SOLVE_HERE_MAX = 4
-
-    def __init__(self, workers: int, cache_dir: str | None = None, *, helps: bool = True):
-        self.workers = workers
-        self.cache_dir = cache_dir
-        self.helps = helps  # False: this process only hands out chunks
-        self.solved_here = 0  # chunks this process solved itself
-        self.spawned = 0
-        self._pool = None  # started on first need
-
-    def _start(self, processes: int):
-        if self._pool is None:
-            context = multiprocessing.get_context("spawn")
-            with _environment(worker_environment()):  # inherited by the spawned children
-                self._pool = context.Pool(processes, initializer=_init_worker,
-                                          initargs=(self.cache_dir,))  # fmt: skip
-            self.spawned = processes
-        return self._pool
-
-    def map_unordered(self, fn, tasks, local: Callable[[Any], bool] | None = None):
-        todo = collections.deque(tasks)
-        here = self.helps and local is not None and all(local(task) for task in todo)
-
-        def solve_here():
-            self.solved_here += 1
-            return fn(todo.popleft())
-
-        spawn = self.workers - 1 if here else self.workers
-        if here and (len(todo) <= self.SOLVE_HERE_MAX or spawn == 0) and self._pool is None:
-            while todo:
-                yield solve_here()
-            return
-        pool = self._start(max(spawn, 1))
-        events: queue.SimpleQueue = queue.SimpleQueue()  # (kind, value) from pool threads
-        in_flight = 0
-
-        def submit(count):
-            nonlocal in_flight
-            for _ in range(min(count, len(todo))):
-                pool.apply_async(fn, (todo.popleft(),),
-                                 callback=lambda r: events.put(("result", r)),
-                                 error_callback=lambda e: events.put(("error", e)))  # fmt: skip
-                in_flight += 1
-
-        for _ in range(self.spawned):
-            pool.apply_async(_ready, (fn,), callback=lambda r: events.put(("ready", r)),
-                             error_callback=lambda e: events.put(("error", e)))  # fmt: skip
-        if here and todo:
-            yield solve_here()
-        while todo or in_flight:
-            if here and todo:  # this process is free: what the workers sent, then a chunk
-                try:
-                    kind, value = events.get_nowait()
-                except queue.Empty:
-                    yield solve_here()
-                    continue
-            else:
-                kind, value = events.get()
-            if kind == "error":
-                raise value
-            if kind == "ready":
-                submit(self.PREFETCH)
-            else:
-                in_flight -= 1
-                submit(1)
-                yield value
-
-    def close(self):
-        # Every task has returned by now; what may still run is a worker starting up (a
-        # sweep that this process finished alone), which need not be waited for.
-        self.terminate()
-
-    def terminate(self):
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-
-    def describe(self):
-        return {"kind": "process-pool", "workers": self.workers, "xla_flags": WORKER_XLA_FLAGS,
-                "workers_started": self._pool is not None, "workers_spawned": self.spawned,
-                "chunks_solved_in_parent": self.solved_here}  # fmt: skip
-
-
-def make_executor(
-    workers: int, cache_dir: str | None = None, scheduler: str | None = None
-) -> Executor:
-    """In-process (0 workers), a process pool, or a Dask cluster (`tcp://HOST:PORT`,
-    `local:N`) when `scheduler` is given."""
+def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | None = None):
+    """In this process (0 workers), local worker processes, or a Dask cluster
+    (`tcp://HOST:PORT`, `local:N`) when `scheduler` is given."""
     if scheduler is not None:
-        from .dask_executor import DaskExecutor  # distributed costs ~1 s to import
+        from .dask_executor import DaskExecutor  # distributed costs ~0.5 s to import
 
         return DaskExecutor(scheduler, cache_dir=cache_dir)
-    return InProcess() if workers == 0 else ProcessPool(workers, cache_dir)
+    if workers == 0:
+        return InProcess()
+    from .workers import WorkerPool
+
+    return WorkerPool(workers, cache_dir)

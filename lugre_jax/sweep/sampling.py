@@ -1,20 +1,27 @@
-"""Members of a sweep: config → a table with one row per member, one column per parameter.
+"""Members of a sweep: config → blocks of members, one column per varied parameter.
 
-Sampling uses `scipy.stats.qmc` (scrambled Sobol, Latin hypercube): well-tested designs with
-seeds, rather than hand-written sequences.
+Generated a block at a time, so a sweep of any size runs in bounded memory: scrambled
+Sobol points and random numbers continue their sequence from block to block (the same
+points as one call would give), grid members are their index unravelled, table members
+are read from the CSV in chunks. A Latin hypercube and SALib's Saltelli design stratify
+all their points at once, so they are generated whole (`WHOLE_DESIGN_LIMIT`).
+
+Designs come from `scipy.stats.qmc` (scrambled Sobol, Latin hypercube) and SALib: well
+tested, with seeds, rather than hand-written sequences.
 """
 
 from __future__ import annotations
 
-import itertools
 import warnings
+from collections.abc import Iterator
 
 import numpy as np
-import pandas as pd
-from scipy.stats import qmc
 
-from ..model.params import ALL_NAMES, physical_problems, suggest
+from ..model.names import ALL_NAMES, physical_problems, suggest
 from .config import ConfigError, ParamSpec, SweepConfig
+
+BLOCK = 65_536  # members per block: the unit of generation, validation and cost ordering
+WHOLE_DESIGN_LIMIT = 20_000_000  # members of an lhs or Saltelli design (generated at once)
 
 
 def _from_unit(spec: ParamSpec, u: np.ndarray) -> np.ndarray:
@@ -32,18 +39,37 @@ def _grid_values(spec: ParamSpec) -> np.ndarray:
     return _from_unit(spec, np.linspace(0.0, 1.0, spec.count))
 
 
-def unit_samples(method: str, n: int, d: int, seed: int) -> np.ndarray:
-    """n points in [0, 1)^d for the random, lhs and sobol designs."""
-    if method == "random":
-        return np.random.default_rng(seed).random((n, d))
-    if method == "lhs":
-        return qmc.LatinHypercube(d=d, seed=seed).random(n)
-    sobol = qmc.Sobol(d=d, scramble=True, seed=seed)
-    if n & (n - 1) == 0:
-        return sobol.random_base2(int(np.log2(n)))
+def _sobol(d: int, seed: int):
+    from scipy.stats import qmc
+
+    return qmc.Sobol(d=d, scramble=True, seed=seed)
+
+
+def _sobol_block(sampler, n: int) -> np.ndarray:
     with warnings.catch_warnings():  # balance properties need 2^k points; any n still works
         warnings.simplefilter("ignore", UserWarning)
-        return sobol.random(n)
+        return sampler.random(n)
+
+
+def unit_samples(method: str, n: int, d: int, seed: int) -> np.ndarray:
+    """n points in [0, 1)^d for the random, lhs and sobol designs (all at once)."""
+    return np.concatenate([np.zeros((0, d)), *_unit_blocks(method, n, d, seed, BLOCK)])
+
+
+def _unit_blocks(method: str, n: int, d: int, seed: int, block: int) -> Iterator[np.ndarray]:
+    if method == "lhs":
+        from scipy.stats import qmc
+
+        yield qmc.LatinHypercube(d=d, seed=seed).random(n)
+        return
+    if method == "random":
+        rng = np.random.default_rng(seed)
+        draw = lambda k: rng.random((k, d))  # noqa: E731 - the same stream, block by block
+    else:
+        sampler = _sobol(d, seed)
+        draw = lambda k: _sobol_block(sampler, k)  # noqa: E731
+    for start in range(0, n, block):
+        yield draw(min(block, n - start))
 
 
 def salib_problem(config: SweepConfig) -> dict:
@@ -60,14 +86,21 @@ def saltelli_unit_samples(config: SweepConfig) -> np.ndarray:
                               seed=config.seed)  # fmt: skip
 
 
-def _read_table(config: SweepConfig) -> pd.DataFrame:
+def _read_table(config: SweepConfig, chunksize: int | None = None):
+    import pandas as pd
+
     try:
-        table = pd.read_csv(config.table_file)
+        reader = pd.read_csv(config.table_file, chunksize=chunksize)
+        yield from ([reader] if chunksize is None else reader)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         message = f"cannot read {config.table_file}: {exc}"
         raise ConfigError(config.path, "sweep.file", message) from None
-    if table.empty:
-        raise ConfigError(config.path, "sweep.file", f"{config.table_file} has no rows")
+
+
+def _table_block(config: SweepConfig, table, start: int) -> dict[str, np.ndarray]:
+    import pandas as pd
+
+    out = {}
     for column in table.columns:
         if column not in ALL_NAMES:
             raise ConfigError(
@@ -76,48 +109,105 @@ def _read_table(config: SweepConfig) -> pd.DataFrame:
             )  # fmt: skip
         values = pd.to_numeric(table[column], errors="coerce")
         if values.isna().any():
-            row = int(np.flatnonzero(values.isna().to_numpy())[0])
+            row = start + int(np.flatnonzero(values.isna().to_numpy())[0])
             raise ConfigError(config.path, "sweep.file",
                               f"column '{column}' row {row}: not a number")  # fmt: skip
-        table[column] = values.astype(float)
-    return table
+        out[column] = values.to_numpy(dtype=float)
+    return out
 
 
-def members(config: SweepConfig) -> pd.DataFrame:
-    """The members of a sweep, validated: column `member` (0..N-1) and the varied parameters.
+def table_columns(config: SweepConfig) -> list[str]:
+    """The parameters a table sweep varies: its CSV's columns."""
+    import pandas as pd
 
-    Raises `ConfigError` if any member is non-physical (naming the member).
-    """
+    return list(pd.read_csv(config.table_file, nrows=0).columns)
+
+
+def count(config: SweepConfig) -> int:
+    """The number of members, without generating them."""
     if config.method == "table":
-        table = _read_table(config)
-    elif config.method == "grid":
-        grids = [_grid_values(spec) for spec in config.params]
-        rows = np.array(list(itertools.product(*grids)), dtype=float)
-        table = pd.DataFrame(rows, columns=list(config.varied))
-    elif config.sensitivity is not None and config.sensitivity.global_method == "sobol":
-        u = saltelli_unit_samples(config)
-        table = pd.DataFrame(
-            {spec.name: _from_unit(spec, u[:, j]) for j, spec in enumerate(config.params)}
-        )
+        with open(config.table_file, "rb") as f:
+            rows = sum(1 for line in f if line.strip()) - 1
+        if rows < 1:
+            raise ConfigError(config.path, "sweep.file", f"{config.table_file} has no rows")
+        return rows
+    if config.sensitivity is not None and config.sensitivity.global_method == "sobol":
+        return config.n * (len(config.params) + 2)
+    return config.n
+
+
+def blocks(config: SweepConfig, block: int = BLOCK) -> Iterator[dict[str, np.ndarray]]:
+    """The members, `block` at a time: {"member": ids (int64), varied name: values}."""
+    start = 0
+    for values in _value_blocks(config, block):
+        size = len(next(iter(values.values())))
+        yield {"member": np.arange(start, start + size, dtype=np.int64), **values}
+        start += size
+
+
+def _value_blocks(config: SweepConfig, block: int) -> Iterator[dict[str, np.ndarray]]:
+    specs = config.params
+    if config.method == "table":
+        start = 0
+        for table in _read_table(config, chunksize=block):
+            if table.empty:
+                continue
+            yield _table_block(config, table, start)
+            start += len(table)
+        return
+    if config.method == "grid":
+        grids = [_grid_values(spec) for spec in specs]
+        shape = tuple(len(g) for g in grids)
+        for start in range(0, config.n, block):
+            index = np.unravel_index(np.arange(start, min(start + block, config.n)), shape)
+            yield {spec.name: grids[j][index[j]] for j, spec in enumerate(specs)}
+        return
+    if config.sensitivity is not None and config.sensitivity.global_method == "sobol":
+        units = [saltelli_unit_samples(config)]
     else:
-        u = unit_samples(config.method, config.n, len(config.params), config.seed)
-        table = pd.DataFrame(
-            {spec.name: _from_unit(spec, u[:, j]) for j, spec in enumerate(config.params)}
-        )
-    table.insert(0, "member", np.arange(len(table), dtype=np.int64))
-    _check_physical(config, table)
-    return table
+        units = _unit_blocks(config.method, config.n, len(specs), config.seed, block)
+    for u in units:
+        for start in range(0, len(u), block):
+            part = u[start : start + block]
+            yield {spec.name: _from_unit(spec, part[:, j]) for j, spec in enumerate(specs)}
 
 
-def varied_names(table: pd.DataFrame) -> list[str]:
-    return [c for c in table.columns if c != "member"]
-
-
-def _check_physical(config: SweepConfig, table: pd.DataFrame) -> None:
+def check(config: SweepConfig, block: int = BLOCK) -> None:
+    """Generate every member once and refuse a non-physical one (naming it) before any
+    work; in bounded memory, like the sweep itself."""
     base = config.base_params()
-    values = {name: table[name].to_numpy() if name in table else getattr(base, name)
-              for name in ALL_NAMES}  # fmt: skip
-    problems = physical_problems(values)
-    if problems:
-        key = "sweep.file" if config.method == "table" else "params"
-        raise ConfigError(config.path, key, f"non-physical member: {problems[0]}")
+    for values in blocks(config, block):
+        columns = {name: values[name] if name in values else getattr(base, name)
+                   for name in ALL_NAMES}  # fmt: skip
+        problems = physical_problems(columns)
+        if problems:
+            key = "sweep.file" if config.method == "table" else "params"
+            first = int(values["member"][0])
+            raise ConfigError(config.path, key,
+                              f"non-physical member: {_shift(problems[0], first)}")  # fmt: skip
+
+
+def _shift(problem: str, first: int) -> str:
+    """A problem message of a block, its member number made global."""
+    marker = " at member "
+    if marker in problem:
+        head, _, tail = problem.partition(marker)
+        number, _, rest = tail.partition(" ")
+        return f"{head}{marker}{int(number) + first}{(' ' + rest) if rest else ''}"
+    return f"{problem} at member {first}" if "at member" not in problem else problem
+
+
+def members(config: SweepConfig):
+    """Every member as one table (column `member`, then the varied parameters): for
+    small sweeps and the Python API. Raises `ConfigError` for a non-physical member."""
+    import pandas as pd
+
+    count(config)  # a table without rows is refused here
+    check(config)
+    parts = [pd.DataFrame(b) for b in blocks(config)]
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame({"member": []})
+
+
+def varied_names(config: SweepConfig) -> list[str]:
+    """The varied parameters, in table order."""
+    return table_columns(config) if config.method == "table" else list(config.varied)

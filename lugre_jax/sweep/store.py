@@ -1,21 +1,36 @@
-"""Sweep output directory: per-chunk parquet files written atomically, and the final table.
+"""A sweep's output directory: written as members finish, safe to interrupt, one sweep at
+a time.
 
 Layout of DIR:
+- `.lock`: held (an OS lock, `fcntl`) while a sweep runs in DIR; it holds the process id.
+  A second run gets "DIR is in use by process N"; a lock left by a dead process is free.
 - `manifest.json`: the config's hash and size, written first; `--resume` checks it.
-- `chunks/<name>.parquet`: one file per solved chunk (write to a temporary name, then
-  rename: a file is either complete or absent, whatever interrupts the run).
-- `results.parquet`, `run.json`, `plots/`: written at the end.
+- `parts/<pass>-<n>.parquet`: the members finished in one call of a worker (with their
+  varied parameters), each file written to a temporary name, fsync-ed, then renamed: a
+  file is either complete or absent, whatever interrupts the run.
+- at the end, `results.parquet` (one row per member, in member order) or, for a table
+  too large for one file in memory, `results/`: a partitioned parquet dataset that
+  pandas, pyarrow and Dask read as one table (`pd.read_parquet("DIR/results")`);
+- `run.json`, `plots/`, `global_sensitivity.json` (when asked for).
+
+Parts are written with pyarrow directly: this process needs neither pandas nor JAX until
+the table is assembled.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import pandas as pd
+import numpy as np
+
+PASSES = ("main", "retry")  # a member's row from a later pass replaces its earlier one
 
 
 class StoreError(Exception):
@@ -35,28 +50,48 @@ def _atomic(path: Path):
         tmp.unlink(missing_ok=True)
 
 
-def atomic_write_parquet(path: Path, table: pd.DataFrame) -> None:
-    with _atomic(path) as tmp:
-        table.to_parquet(tmp, index=False)
-
-
 def atomic_write_json(path: Path, data: dict[str, Any]) -> None:
     with _atomic(path) as tmp:
         tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
 
 
+def write_table(path: Path, columns: dict[str, np.ndarray]) -> None:
+    """`columns` as one parquet file, atomically (pyarrow, no pandas)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    with _atomic(path) as tmp:
+        pq.write_table(pa.table(columns), tmp)
+
+
+def check_target(root: Path) -> None:
+    """Refuse an output path that cannot be a sweep directory, before any work."""
+    if root.exists() and not root.is_dir():
+        raise StoreError(f"{root} exists and is not a directory; choose another --out")
+    parent = next((p for p in (root, *root.parents) if p.exists()), Path("."))
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise StoreError(f"{root}: cannot write in {parent} (permission denied)")
+
+
 class SweepStore:
     def __init__(self, root: str | Path):
         self.root = Path(root)
-        self.chunks_dir = self.root / "chunks"
+        self.parts_dir = self.root / "parts"
         self.manifest_path = self.root / "manifest.json"
         self.results_path = self.root / "results.parquet"
+        self.dataset_dir = self.root / "results"
         self.run_path = self.root / "run.json"
         self.plots_dir = self.root / "plots"
+        self.lock_path = self.root / ".lock"
+        self._lock = None
+        self._counts: dict[str, int] = {}
+
+    # --- before any work ------------------------------------------------------------------
 
     def check(self, sha256: str, members: int, *, resume: bool) -> None:
         """Refuse to mix results: a used DIR needs `--resume` and the same config."""
-        used = self.manifest_path.exists() or self.chunks_dir.exists()
+        check_target(self.root)
+        used = self.manifest_path.exists() or self.parts_dir.exists()
         if not resume and used:
             raise StoreError(
                 f"{self.root} already holds a sweep; use --resume to continue it, "
@@ -75,27 +110,73 @@ class SweepStore:
                     "resume needs the same config"
                 )
 
+    def lock(self) -> None:
+        """Take DIR for this process (see the module docstring)."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        handle = open(self.lock_path, "a+")  # noqa: SIM115 - held until `release`
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                handle.close()
+                raise
+            handle.seek(0)
+            holder = handle.read().strip() or "?"
+            handle.close()
+            raise StoreError(f"{self.root} is in use by process {holder}") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        self._lock = handle
+
+    def release(self) -> None:
+        if self._lock is not None:
+            fcntl.flock(self._lock, fcntl.LOCK_UN)
+            self._lock.close()
+            self._lock = None
+
     def create(self, manifest: dict[str, Any]) -> None:
-        self.chunks_dir.mkdir(parents=True, exist_ok=True)
+        self.parts_dir.mkdir(parents=True, exist_ok=True)
         if not self.manifest_path.exists():
             atomic_write_json(self.manifest_path, manifest)
 
-    def done(self) -> set[str]:
-        if not self.chunks_dir.exists():
-            return set()
-        return {p.stem for p in self.chunks_dir.glob("*.parquet")}
+    # --- while the sweep runs -------------------------------------------------------------
 
-    def write_chunk(self, name: str, rows: pd.DataFrame) -> None:
-        atomic_write_parquet(self.chunks_dir / f"{name}.parquet", rows)
+    def part_files(self, pass_name: str | None = None) -> list[Path]:
+        if not self.parts_dir.exists():
+            return []
+        pattern = f"{pass_name}-*.parquet" if pass_name else "*.parquet"
+        return sorted(self.parts_dir.glob(pattern))
 
-    def read_chunks(self, prefix: str) -> pd.DataFrame:
-        files = sorted(self.chunks_dir.glob(f"{prefix}-*.parquet"))
-        if not files:
-            return pd.DataFrame()
-        return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+    def done(self, members: int, pass_name: str = "main") -> np.ndarray:
+        """A (members,) bool mask of the members with a saved row in `pass_name`."""
+        import pyarrow.parquet as pq
 
-    def write_results(self, table: pd.DataFrame) -> None:
-        atomic_write_parquet(self.results_path, table)
+        mask = np.zeros(members, bool)
+        for path in self.part_files(pass_name):
+            mask[pq.read_table(path, columns=["member"])["member"].to_numpy()] = True
+        return mask
+
+    def write_part(self, pass_name: str, columns: dict[str, np.ndarray]) -> Path:
+        if pass_name not in self._counts:
+            self._counts[pass_name] = len(self.part_files(pass_name))
+        while True:  # numbered after the parts of an earlier (interrupted) run
+            path = self.parts_dir / f"{pass_name}-{self._counts[pass_name]:06d}.parquet"
+            self._counts[pass_name] += 1
+            if not path.exists():
+                break
+        write_table(path, columns)
+        return path
+
+    def read_parts(self, pass_name: str, columns: list[str] | None = None) -> Iterator:
+        """The saved parts of a pass as pyarrow tables, one file at a time."""
+        import pyarrow.parquet as pq
+
+        for path in self.part_files(pass_name):
+            yield pq.read_table(path, columns=columns)
+
+    # --- at the end -------------------------------------------------------------------------
 
     def write_run(self, info: dict[str, Any]) -> None:
         atomic_write_json(self.run_path, info)

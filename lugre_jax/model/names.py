@@ -1,0 +1,165 @@
+"""The model's parameters as plain data: names, Table 1 of the paper, units, checks.
+
+Free of JAX, so that processes that only read configs and coordinate (the CLI, a sweep's
+coordinator) start fast; `params.Params` is the pytree the solver uses.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+# Public names, in the order of the issue tracker's contract. They are the API, the CLI
+# `--set` names, the config keys and the result columns.
+PARAM_NAMES: tuple[str, ...] = (
+    "m", "m0", "C", "E", "sigma0", "sigma1", "sigma2",
+    "Fs", "Fc", "vs", "n", "A2", "V0", "g",
+)  # fmt: skip
+# Regularization constants (documented in `cylinder.py`): parameters too, so a user can
+# sweep them and tests can show the results do not depend on them.
+REGULARIZATION_NAMES: tuple[str, ...] = ("v_reg", "p_reg")
+ALL_NAMES: tuple[str, ...] = PARAM_NAMES + REGULARIZATION_NAMES
+
+UNITS: dict[str, str] = {
+    "m": "kg", "m0": "kg", "C": "m^3/(s*Pa^0.5)", "E": "Pa", "sigma0": "N/m",
+    "sigma1": "N*s/m", "sigma2": "N*s/m", "Fs": "N", "Fc": "N", "vs": "m/s", "n": "-",
+    "A2": "m^2", "V0": "m^3", "g": "m/s^2", "v_reg": "m/s", "p_reg": "Pa",
+}  # fmt: skip
+
+DESCRIPTIONS: dict[str, str] = {
+    "m": "load mass (steel plates)",
+    "m0": "tare mass of piston and rod",
+    "C": "equivalent throttle coefficient, Q = C*sqrt(p2)",
+    "E": "effective bulk modulus of the oil",
+    "sigma0": "bristle stiffness",
+    "sigma1": "bristle (micro-viscous) damping",
+    "sigma2": "viscous friction coefficient",
+    "Fs": "static (break-away) friction force",
+    "Fc": "Coulomb friction force",
+    "vs": "Stribeck velocity",
+    "n": "Stribeck exponent (0.05 as printed in Table 1)",
+    "A2": "rod-chamber annulus area",
+    "V0": "initial rod-chamber oil volume",
+    "g": "gravitational acceleration",
+    "v_reg": "velocity regularization: |v| ~ sqrt(v^2 + v_reg^2)",
+    "p_reg": "pressure regularization: sqrt(p) ~ p/(p^2 + p_reg^2)^(1/4)",
+}
+
+
+# Table 1 of the paper (SI units), and the regularization constants (ours).
+DEFAULTS: dict[str, float] = {
+    "m": 82.0, "m0": 3.0, "C": 0.337e-6, "E": 1e8, "sigma0": 5e6, "sigma1": 0.1,
+    "sigma2": 30.0, "Fs": 180.0, "Fc": 56.0, "vs": 0.0125, "n": 0.05, "A2": 31.416e-4,
+    "V0": 628.32e-6, "g": 9.81, "v_reg": 1e-6, "p_reg": 10.0,
+}  # fmt: skip
+
+
+# The friction models of `friction.MODELS`, by name.
+FRICTION_MODELS: tuple[str, ...] = ("coulomb", "stribeck", "dahl", "lugre")
+
+
+def check_choice(value: str, choices: tuple[str, ...], what: str) -> str:
+    """`value` if it is one of `choices`, else ValueError suggesting the closest one."""
+    if value in choices:
+        return value
+    close = difflib.get_close_matches(str(value).lower(), list(choices), n=1, cutoff=0.4)
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    raise ValueError(f"unknown {what} '{value}'{hint}; known: {', '.join(choices)}")
+
+
+class ParameterError(ValueError):
+    """Bad parameter input: an unknown name or a non-physical value."""
+
+
+def suggest(name: str, choices: tuple[str, ...] = ALL_NAMES) -> str:
+    """' (did you mean 'x'?)' for the closest known name, or ''."""
+    lowered = {c.lower(): c for c in choices}
+    if name.lower() in lowered:  # a wrong case is the likeliest slip: 'fs' → 'Fs'
+        close = [lowered[name.lower()]]
+    else:
+        close = difflib.get_close_matches(name, choices, n=1, cutoff=0.4)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def check_name(name: str) -> None:
+    if name not in ALL_NAMES:
+        raise ParameterError(
+            f"unknown parameter '{name}'{suggest(name)}; known: {', '.join(ALL_NAMES)}"
+        )
+
+
+# (predicate on values, message). Written with numpy so a whole batch is checked at once;
+# the message names the first offending value.
+_RULES: tuple[tuple[str, Any, str], ...] = (
+    ("m", lambda p: p.m > 0, "must be positive"),
+    ("m0", lambda p: p.m0 >= 0, "must be non-negative"),
+    ("C", lambda p: p.C > 0, "must be positive"),
+    ("E", lambda p: p.E > 0, "must be positive"),
+    ("sigma0", lambda p: p.sigma0 > 0, "must be positive"),
+    ("sigma1", lambda p: p.sigma1 >= 0, "must be non-negative"),
+    ("sigma2", lambda p: p.sigma2 >= 0, "must be non-negative"),
+    ("Fc", lambda p: p.Fc > 0, "must be positive"),
+    ("Fc", lambda p: p.Fc <= p.Fs, "must not exceed Fs"),
+    ("vs", lambda p: p.vs > 0, "must be positive"),
+    ("n", lambda p: p.n > 0, "must be positive"),
+    ("A2", lambda p: p.A2 > 0, "must be positive"),
+    ("V0", lambda p: p.V0 > 0, "must be positive"),
+    ("g", lambda p: p.g > 0, "must be positive"),
+    ("v_reg", lambda p: p.v_reg > 0, "must be positive"),
+    ("p_reg", lambda p: p.p_reg > 0, "must be positive"),
+)
+
+
+def physical_problems(values: Mapping[str, Any]) -> list[str]:
+    """Sentences describing every non-physical value (empty when all are fine).
+
+    `values` maps every name in `ALL_NAMES` to a scalar or an array (a batch of members).
+    """
+    arrays = {name: np.asarray(values[name], dtype=float) for name in ALL_NAMES}
+    view = _Namespace(arrays)
+    problems = []
+    for name, value in arrays.items():
+        bad = ~np.isfinite(value)
+        if bad.any():
+            problems.append(f"{name} must be finite, got {_first(value, bad)}")
+    if problems:
+        return problems
+    for name, rule, text in _RULES:
+        ok = np.broadcast_to(rule(view), np.broadcast_shapes(*(a.shape for a in arrays.values())))
+        if not ok.all():
+            value = np.broadcast_to(arrays[name], ok.shape)
+            problems.append(f"{name} {text}, got {_first(value, ~ok)}")
+    return problems
+
+
+class _Namespace:
+    def __init__(self, values):
+        self.__dict__.update(values)
+
+
+def _first(values: np.ndarray, mask: np.ndarray) -> str:
+    bad = values[mask] if values.ndim else values
+    first = float(np.ravel(bad)[0])
+    where = (
+        f" at member {int(np.flatnonzero(np.ravel(mask))[0])}"
+        if values.ndim and values.size > 1
+        else ""
+    )
+    return f"{first:g}{where}"
+
+
+def parse_assignment(text: str) -> tuple[str, float]:
+    """'NAME=VALUE' → (name, value), with clear errors for malformed input."""
+    if "=" not in text:
+        raise ParameterError(f"malformed assignment '{text}': expected NAME=VALUE, e.g. m=90")
+    name, _, raw = text.partition("=")
+    name, raw = name.strip(), raw.strip()
+    check_name(name)
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ParameterError(f"malformed value in '{text}': '{raw}' is not a number") from None
+    return name, value

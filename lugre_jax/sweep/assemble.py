@@ -1,0 +1,91 @@
+"""The saved parts of a sweep → its results table: one row per member, in member order.
+
+A member's row from the second pass (`retry`) replaces its first-pass row. Status codes
+become their labels, and elasticities (θ/y)·∂y/∂θ are added beside the derivatives.
+Written as `results.parquet`, or, for a table too large for memory (`size.Sizing`), as
+the partitioned dataset `results/`, part by part.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from ..solver.columns import derivative_name, elasticity_name, metric_names
+from ..solver.status import labels
+from . import sampling
+from .config import SweepConfig
+from .size import Sizing
+from .store import SweepStore, write_table
+
+
+def column_order(config: SweepConfig) -> list[str]:
+    order = (["member"] + sampling.varied_names(config) + list(metric_names(config.simulation))
+             + ["status", "num_steps", "pass"])  # fmt: skip
+    sens = config.sensitivity
+    if sens is not None:
+        order += [derivative_name(m, p) for m in sens.metrics for p in sens.wrt]
+        order += [elasticity_name(m, p) for m in sens.metrics for p in sens.wrt]
+    return order
+
+
+def _finish(columns: dict[str, np.ndarray], config: SweepConfig, pass_name: str) -> dict:
+    """A part's columns as the results table has them."""
+    out = dict(columns)
+    out["status"] = labels(out["status"])
+    out["pass"] = np.full(len(out["member"]), pass_name)
+    sens = config.sensitivity
+    if sens is not None:
+        base = config.base_values()
+        for m in sens.metrics:
+            for p in sens.wrt:
+                theta = out[p] if p in out else np.full(len(out["member"]), base[p])
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    out[elasticity_name(m, p)] = out[derivative_name(m, p)] * theta / out[m]
+    return {name: out[name] for name in column_order(config)}
+
+
+def _parts(store: SweepStore, config: SweepConfig, members: int):
+    """(columns, pass) of every saved part, first-pass rows of retried members left out."""
+    retried = store.done(members, "retry")
+    for pass_name in ("main", "retry"):
+        for table in store.read_parts(pass_name):
+            columns = {name: table[name].to_numpy() for name in table.column_names}
+            if pass_name == "main" and retried.any():
+                keep = ~retried[columns["member"]]
+                columns = {k: v[keep] for k, v in columns.items()}
+            yield _finish(columns, config, pass_name)
+
+
+def assemble(store: SweepStore, config: SweepConfig, members: int, sizing: Sizing):
+    """Write the results; return (table or None, status counts, where they are)."""
+    counts: Counter = Counter()
+    seen = np.zeros(members, np.int64)
+    if sizing.single_file:
+        import pandas as pd
+
+        frames = [pd.DataFrame(columns) for columns in _parts(store, config, members)]
+        table = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(
+            {name: [] for name in column_order(config)})  # fmt: skip
+        table = table.sort_values("member", kind="stable").reset_index(drop=True)
+        np.add.at(seen, table["member"].to_numpy(), 1)
+        _check_coverage(store, seen)
+        counts.update(table["status"].value_counts().to_dict())
+        write_table(store.results_path, {k: table[k].to_numpy() for k in table.columns})
+        return table, {str(k): int(v) for k, v in counts.items()}, store.results_path
+    store.dataset_dir.mkdir(exist_ok=True)
+    for i, columns in enumerate(_parts(store, config, members)):
+        np.add.at(seen, columns["member"], 1)
+        counts.update(Counter(columns["status"].tolist()))
+        write_table(store.dataset_dir / f"part-{i:06d}.parquet", columns)
+    _check_coverage(store, seen)
+    return None, {str(k): int(v) for k, v in counts.items()}, store.dataset_dir
+
+
+def _check_coverage(store: SweepStore, seen: np.ndarray) -> None:
+    if not np.all(seen == 1):
+        missing, twice = int((seen == 0).sum()), int((seen > 1).sum())
+        raise RuntimeError(f"{store.root}: the saved parts miss {missing} members and hold "
+                           f"{twice} twice; the sweep is incomplete")  # fmt: skip
+

@@ -1,0 +1,220 @@
+"""What a worker runs: a `Session` solves the members it is given, segment by segment.
+
+The unit of work of a sweep is a *segment*: member ids and their parameter values. A
+session keeps its compiled solve, and with `batching = "slots"` the slots of the
+continuous loop, from one segment to the next: the members still running at the end of a
+call carry over to the next one, so no member waits for the slowest of its segment, and
+`finish()` runs the last ones to their end. With `batching = "chunks"` each segment is cut
+into padded chunks solved by one `vmap`-ed `diffeqsolve` each (the earlier engine, kept
+for comparison).
+
+Results come back as `Rows`: plain NumPy columns, one entry per finished member, with
+the member ids, so any executor (in this process, worker processes, Dask) can carry them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from ..model.names import ALL_NAMES, DEFAULTS
+from ..solver.settings import SolverSettings
+from ..solver.status import Status
+
+BATCHING = ("slots", "chunks")
+
+
+@dataclasses.dataclass(frozen=True)
+class SessionSpec:
+    """Everything a worker needs to solve a sweep's members (plain, picklable data).
+
+    - `settings`: the solver settings; `base`: the parameters every member shares;
+    - `sensitivity`: None, or (metrics, wrt) for derivative columns;
+    - `batching`: "slots" (continuous) or "chunks"; `width`: the slots of the loop, or
+      the members of a chunk; `segment`: the most members handed over in one call.
+    """
+
+    settings: SolverSettings
+    base: tuple[tuple[str, float], ...]
+    sensitivity: tuple[tuple[str, ...], tuple[str, ...]] | None = None
+    batching: str = "slots"
+    width: int = 256
+    segment: int = 2048
+
+    def base_values(self) -> dict[str, float]:
+        return {**DEFAULTS, **dict(self.base)}
+
+
+@dataclasses.dataclass
+class Rows:
+    """Finished members: `columns` maps names to arrays of equal length (`member` first)."""
+
+    columns: dict[str, np.ndarray]
+    seconds: float = 0.0  # wall time spent solving them in the worker
+    slot_steps: int = 0  # slots × iterations of the loop (slots batching)
+    member_steps: int = 0  # the members' own steps
+    # The varied parameters of these members, aligned with `columns` (filled in by the
+    # executor, which knows the segments it handed out).
+    values: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.columns["member"])
+
+    @staticmethod
+    def concatenate(parts: list[Rows]) -> Rows:
+        parts = [p for p in parts if len(p)] or parts[:1]
+        columns = {k: np.concatenate([p.columns[k] for p in parts]) for k in parts[0].columns}
+        values = {k: np.concatenate([p.values[k] for p in parts]) for k in parts[0].values}
+        return Rows(columns, sum(p.seconds for p in parts), sum(p.slot_steps for p in parts),
+                    sum(p.member_steps for p in parts), values)  # fmt: skip
+
+
+def full_columns(spec: SessionSpec, values: dict[str, np.ndarray], count: int):
+    """Every parameter of `count` members: the varied `values`, the rest from the base."""
+    base = spec.base_values()
+    return {name: np.asarray(values[name], dtype=np.float64) if name in values
+            else np.full(count, base[name]) for name in ALL_NAMES}  # fmt: skip
+
+
+def failed_rows(spec: SessionSpec, member: np.ndarray, status: Status = Status.SOLVER_FAILED):
+    """Rows for members that could not be solved: NaN metrics, the given status."""
+    from ..solver.columns import derivative_name, metric_names
+
+    n = len(member)
+    columns = {"member": np.asarray(member, dtype=np.int64)}
+    for name in metric_names(spec.settings):
+        columns[name] = np.zeros(n, bool) if name == "settled" else np.full(n, np.nan)
+    columns["status"] = np.full(n, int(status), np.int8)
+    columns["num_steps"] = np.zeros(n, np.int64)
+    if spec.sensitivity is not None:
+        metrics, wrt = spec.sensitivity
+        for m in metrics:
+            for p in wrt:
+                columns[derivative_name(m, p)] = np.full(n, np.nan)
+    return Rows(columns)
+
+
+def _typed(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The table's dtypes: settled bool, status int8, num_steps int64, the rest float64."""
+    out = {}
+    for name, value in columns.items():
+        value = np.asarray(value)
+        if name == "settled":
+            out[name] = value.astype(bool)
+        elif name == "status":
+            out[name] = value.astype(np.int8)
+        elif name in ("num_steps", "member"):
+            out[name] = value.astype(np.int64)
+        else:
+            out[name] = value.astype(np.float64)
+    return out
+
+
+class Session:
+    """Solves segments of members with one compiled solve (see the module docstring)."""
+
+    def __init__(self, spec: SessionSpec):
+        if spec.batching not in BATCHING:
+            raise ValueError(f"batching must be one of {', '.join(BATCHING)}, "
+                             f"got {spec.batching!r}")
+        self.spec = spec
+        self.numbers = spec.settings.numbers()
+        structure = spec.settings.structure()
+        if spec.batching == "slots":
+            from ..solver import slots
+
+            self.layout = slots.Layout(structure, width=spec.width, queue=spec.segment,
+                                       sensitivity=spec.sensitivity)  # fmt: skip
+            self.solve_fn = slots.solver(self.layout)
+            self.columns = slots.output_columns(self.layout)
+            self.slots = slots.empty_slots(self.layout)
+            self.tangents = (None if spec.sensitivity is None
+                             else slots.zero_tangents(self.slots, self.layout))  # fmt: skip
+        else:
+            from ..solver.batch import batch_solver
+
+            self.solve_fn = batch_solver(structure, spec.width, self.numbers, spec.sensitivity)
+
+    def solve(self, member: np.ndarray, values: dict[str, np.ndarray]) -> Rows:
+        """Take the members `member` (ids) with the varied parameters `values`; return the
+        members that finished meanwhile (with slots: not necessarily these)."""
+        start = time.perf_counter()
+        columns = full_columns(self.spec, values, len(member))
+        if self.spec.batching == "slots":
+            rows = self._slots_call(columns, np.asarray(member, np.int64), drain=False)
+        else:
+            rows = self._chunks(columns, np.asarray(member, np.int64))
+        rows.seconds = time.perf_counter() - start
+        return rows
+
+    def finish(self) -> Rows:
+        """Run the members still in the slots to their end."""
+        if self.spec.batching != "slots":
+            return failed_rows(self.spec, np.zeros(0, np.int64))
+        start = time.perf_counter()
+        columns = full_columns(self.spec, {}, 0)
+        rows = self._slots_call(columns, np.zeros(0, np.int64), drain=True)
+        rows.seconds = time.perf_counter() - start
+        return rows
+
+    def _slots_call(self, columns, member, drain: bool) -> Rows:
+        import jax
+
+        from ..solver import slots
+
+        queue = slots.make_queue(columns, member, self.layout)
+        if self.spec.sensitivity is None:
+            self.slots, finished = self.solve_fn(self.slots, queue, self.numbers, drain)
+        else:
+            self.slots, self.tangents, finished = self.solve_fn(
+                self.slots, self.tangents, queue, self.numbers, drain
+            )
+        count = int(finished.count)
+        values, ids, iterations, member_steps = jax.device_get(
+            (finished.values[:, :count], finished.member[:count], finished.iterations,
+             finished.member_steps)
+        )  # fmt: skip
+        out = {"member": ids}
+        out.update(zip(self.columns, values, strict=True))
+        return Rows(_typed(out), slot_steps=int(iterations) * self.spec.width,
+                    member_steps=int(member_steps))  # fmt: skip
+
+    def _chunks(self, columns, member) -> Rows:
+        import jax
+
+        size = self.spec.width
+        parts = []
+        for start in range(0, len(member), size):
+            rows = slice(start, start + size)
+            count = len(member[rows])
+            # Padded with copies of the last member: valid parameters, results dropped.
+            batch = {k: np.concatenate([v[rows], np.repeat(v[rows][-1:], size - count)])
+                     for k, v in columns.items()}  # fmt: skip
+            out = jax.device_get(self.solve_fn(batch, self.numbers))
+            part = {"member": member[rows]}
+            part.update({k: np.asarray(v)[:count] for k, v in out.items()
+                         if not k.startswith("e_")})  # fmt: skip
+            steps = np.asarray(out["num_steps"])
+            parts.append(Rows(_typed(part), slot_steps=int(steps.max()) * size,
+                              member_steps=int(steps[:count].sum())))  # fmt: skip
+        return Rows.concatenate(parts)
+
+
+_sessions: dict[SessionSpec, Session] = {}
+
+
+def solve_segment(spec: SessionSpec, segment) -> Rows:
+    """A whole segment in this process's session for `spec`, run to its end: the unit of
+    work on a Dask cluster (stateless tasks). The session, and its compiled solve, stays
+    with the process for the next task."""
+    session = _sessions.get(spec) or _sessions.setdefault(spec, Session(spec))
+    try:
+        rows = Rows.concatenate([session.solve(segment.member, segment.values),
+                                 session.finish()])  # fmt: skip
+    except Exception:
+        _sessions.pop(spec, None)  # its slots may hold anything now
+        raise
+    rows.values = dict(segment.values)
+    return rows

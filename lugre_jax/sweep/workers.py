@@ -1,0 +1,294 @@
+"""Local worker processes: each runs one `Session` over the segments this process hands it.
+
+One process keeps one core busy (XLA's while loops are sequential), so the cores are used
+by worker processes, spawned when the pool is made (first thing in a sweep, so that their
+start-up, mostly importing JAX, overlaps this process's own). This process only
+coordinates: it imports no JAX, hands out segments, collects rows and watches the
+workers. Each worker takes a segment whenever its loop has loaded the previous one (its
+slots keep their members between segments), so both finish together (the segments shrink
+towards the end of the queue, `queue.segments`).
+
+A worker that dies (SIGKILL, the OOM killer) is noticed at once (its process sentinel) and
+replaced; the members it held are solved again (`executors.Ledger`).
+"""
+
+from __future__ import annotations
+
+import collections
+import multiprocessing.connection
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from typing import Any
+
+import numpy as np
+
+from ..runtime import worker_environment
+from .executors import Ledger, Segment, failed
+from .session import Rows, SessionSpec
+
+# A worker is given its next segment while it still solves the current one, so it never
+# waits for this process; more would let one worker hoard the end of the queue.
+AHEAD = 1
+MAX_RESPAWNS = 8  # per run: a machine that keeps killing workers is not worth fighting
+
+
+def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) -> None:
+    """A worker process (its environment set at spawn: `runtime.worker_environment`).
+
+    Requests: ("session", spec) → ("ready", index); ("solve", id, segment) → ("rows", id,
+    rows) or ("error", id, text); ("finish",) → ("finished", rows) or ("error", None, text);
+    ("stop",) ends it.
+    """
+    # Ctrl-C goes to the coordinator, which stops the workers: a worker must not die
+    # half-way through a reply.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except OSError:
+            pass
+    from ..runtime import configure
+    from .executors import solve_alone
+    from .session import Session
+
+    configure(cache_dir)
+    sessions: dict[SessionSpec, Session] = {}
+    session = spec = None
+    while True:
+        request = connection.recv()
+        kind = request[0]
+        try:
+            if kind == "session":
+                spec = request[1]
+                session = sessions.get(spec) or sessions.setdefault(spec, Session(spec))
+                connection.send(("ready", index))
+            elif kind == "fresh":  # after a failure: start the slots empty
+                session = sessions[spec] = Session(spec)
+                connection.send(("ready", index))
+            elif kind == "solve":
+                _, ident, segment = request
+                connection.send(("rows", ident, session.solve(segment.member, segment.values)))
+            elif kind == "alone":
+                _, ident, segment = request
+                connection.send(("rows", ident, solve_alone(Session(spec), spec, segment)))
+            elif kind == "finish":
+                connection.send(("finished", session.finish()))
+            elif kind == "stop":
+                return
+        except Exception as exc:  # noqa: BLE001 - reported; the coordinator decides
+            connection.send(("error", request[1] if len(request) > 1 else None,
+                             f"{type(exc).__name__}: {exc}"))  # fmt: skip
+
+
+class _Worker:
+    """A worker process as the coordinator sees it."""
+
+    def __init__(self, index, process: subprocess.Popen, connection):
+        self.index, self.process, self.connection = index, process, connection
+        self.ready = False
+        self.in_flight = 0  # segments sent, not yet answered
+        self.finishing = False
+        self.started = time.perf_counter()
+
+
+class WorkerPool:
+    """`workers` local worker processes, started now (see the module docstring)."""
+
+    def __init__(self, workers: int, cache_dir: str | None = None, *, pin: bool = True):
+        if workers < 1:
+            raise ValueError(f"a worker pool needs at least 1 worker, got {workers}")
+        self.size, self.cache_dir, self.pin = workers, cache_dir, pin
+        self.cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        self.workers: dict[int, _Worker] = {}
+        self.respawned = 0
+        self.deaths = 0
+        self.ready_seconds: list[float] = []
+        self._next_index = 0
+        self._closed = False
+        for _ in range(workers):
+            self._spawn()
+
+    def _spawn(self) -> _Worker:
+        """A worker process (`python -m lugre_jax.sweep.workers`, not multiprocessing's
+        spawn: that would import the caller's __main__ again), on its end of a socket."""
+        index = self._next_index
+        self._next_index += 1
+        ours, theirs = socket.socketpair()
+        cpu = None
+        if self.pin and len(self.cpus) >= self.size:
+            cpu = self.cpus[index % self.size]
+        command = [sys.executable, "-m", "lugre_jax.sweep.workers", str(theirs.fileno()),
+                   str(index), self.cache_dir or "", "" if cpu is None else str(cpu)]  # fmt: skip
+        environment = {**os.environ, **worker_environment()}
+        process = subprocess.Popen(command, env=environment, pass_fds=(theirs.fileno(),),
+                                   stdin=subprocess.DEVNULL)  # fmt: skip
+        theirs.close()
+        connection = multiprocessing.connection.Connection(ours.detach())
+        worker = _Worker(index, process, connection)
+        self.workers[index] = worker
+        return worker
+
+    def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]:
+        """Solve `segments` on the workers; yield rows as members finish, each once."""
+        ledger = Ledger()
+        pending: collections.deque[Segment] = collections.deque()
+        alone: collections.deque[Segment] = collections.deque()
+        source = iter(segments)
+        # A solve not compiled on this machine yet is compiled by the first worker to ask
+        # for it while the others wait for it (`compiled.exported`), then load it.
+        for worker in self.workers.values():
+            worker.ready = worker.finishing = False
+            worker.in_flight = 0
+            worker.connection.send(("session", spec))
+        finished: set[int] = set()
+        isolating: int | None = None
+
+        def feed(worker: _Worker):
+            while worker.ready and not worker.finishing and worker.in_flight <= AHEAD:
+                segment = pending.popleft() if pending else next(source, None)
+                if segment is None:
+                    if worker.in_flight == 0:
+                        worker.finishing = True
+                        worker.connection.send(("finish",))
+                    return
+                ledger.give(worker.index, segment)
+                worker.connection.send(("solve", None, segment))
+                worker.in_flight += 1
+
+        while len(finished) < len(self.workers) or alone or isolating is not None:
+            if len(finished) == len(self.workers) and isolating is None and alone:
+                # Members caught in two failures: one at a time, alone, on a fresh worker.
+                segment = alone.popleft()
+                worker = self.workers[min(self.workers)]
+                member = segment.take(np.arange(len(segment)) == 0)
+                if len(segment) > 1:
+                    alone.appendleft(segment.take(np.arange(len(segment)) > 0))
+                ledger.give(worker.index, member)
+                worker.connection.send(("alone", None, member))
+                worker.in_flight += 1
+                isolating = worker.index
+                continue
+            live = {w.connection: w for w in self.workers.values()}
+            for handle in multiprocessing.connection.wait(list(live)):
+                worker = live[handle]
+                try:
+                    message = worker.connection.recv()
+                except (EOFError, OSError):  # the socket closed: the worker died
+                    message = None
+                if message is None:
+                    again, lone = ledger.fail(worker.index)
+                    if isolating == worker.index:  # it died alone: its member's own status
+                        yield failed(spec, lone if lone is not None else again)
+                        isolating = None
+                    else:
+                        pending.extend(s for s in (again,) if s is not None)
+                        alone.extend(s for s in (lone,) if s is not None)
+                    finished.discard(worker.index)
+                    replacement = self._replace(worker)
+                    replacement.connection.send(("session", spec))
+                    continue
+                kind = message[0]
+                if kind == "ready":
+                    worker.ready = True
+                    self.ready_seconds.append(time.perf_counter() - worker.started)
+                    feed(worker)
+                elif kind == "rows":
+                    worker.in_flight -= 1
+                    rows = message[2]
+                    ledger.returned(worker.index, rows)
+                    if isolating == worker.index:
+                        isolating = None
+                    yield rows
+                    feed(worker)
+                elif kind == "finished":
+                    rows = message[1]
+                    ledger.returned(worker.index, rows)
+                    yield rows
+                    again, lone = ledger.fail(worker.index)  # nothing should be left
+                    pending.extend(s for s in (again,) if s is not None)
+                    if pending:
+                        worker.finishing = False
+                        feed(worker)
+                    else:
+                        finished.add(worker.index)
+                elif kind == "error":
+                    # The worker's slots are suspect: start them empty, solve its members again.
+                    worker.in_flight = 0
+                    worker.finishing = False
+                    again, lone = ledger.fail(worker.index)
+                    if isolating == worker.index:
+                        yield failed(spec, lone if lone is not None else again)
+                        isolating = None
+                    else:
+                        pending.extend(s for s in (again,) if s is not None)
+                        alone.extend(s for s in (lone,) if s is not None)
+                    finished.discard(worker.index)
+                    worker.ready = False
+                    worker.connection.send(("fresh",))
+            # Members given back by a failure go to whoever is free.
+            for worker in self.workers.values():
+                if worker.index in finished and pending:
+                    finished.discard(worker.index)
+                    worker.finishing = False
+                    feed(worker)
+
+    def _replace(self, worker: _Worker) -> _Worker:
+        self.deaths += 1
+        del self.workers[worker.index]
+        worker.connection.close()
+        worker.process.kill()
+        worker.process.wait(timeout=10)
+        if self.respawned >= MAX_RESPAWNS:
+            raise RuntimeError(
+                f"{self.respawned} worker processes died during this sweep "
+                "(out of memory?); stopping. The finished members are saved: --resume continues"
+            )
+        self.respawned += 1
+        return self._spawn()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for worker in self.workers.values():
+            try:
+                worker.connection.send(("stop",))
+            except (OSError, BrokenPipeError):
+                pass
+        for worker in self.workers.values():
+            try:
+                worker.process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                worker.process.kill()
+                worker.process.wait()
+            worker.connection.close()
+
+    def terminate(self) -> None:
+        self._closed = True
+        for worker in self.workers.values():
+            worker.process.kill()
+        for worker in self.workers.values():
+            worker.process.wait(timeout=10)
+            worker.connection.close()
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "process-pool", "workers": self.size, "pinned": self.pin
+                and len(self.cpus) >= self.size, "worker_deaths": self.deaths,
+                "seconds_to_ready": [round(s, 3) for s in self.ready_seconds],
+                "xla_flags": worker_environment()["XLA_FLAGS"]}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> None:
+    """`python -m lugre_jax.sweep.workers FD INDEX CACHE_DIR CPU` (`WorkerPool` runs it)."""
+    fd, index, cache_dir, cpu = (sys.argv[1:] if argv is None else argv)
+    connection = multiprocessing.connection.Connection(int(fd))
+    worker_main(connection, int(index), cache_dir or None, int(cpu) if cpu else None)
+
+
+if __name__ == "__main__":
+    main()
