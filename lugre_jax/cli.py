@@ -207,6 +207,10 @@ def cmd_sweep(args) -> int:
         sampling.check(config)
         SweepStore(args.out).check(config.sha256(), sampling.count(config), resume=args.resume)
         executor = make_executor(0, scheduler=args.scheduler)
+        for worker, problems in executor.problems.items():
+            for problem in problems:
+                print(f"lugre-jax: warning: Dask worker {worker}: {problem} (start workers "
+                      "with `lugre-jax worker ADDRESS`)", file=sys.stderr)  # fmt: skip
     elif config.execution.workers == 0:
         from .runtime import configure
 
@@ -231,6 +235,18 @@ def cmd_sweep(args) -> int:
         wrote.append(f"{result.store.plots_dir}/")
     print("wrote " + ", ".join(wrote))
     return 0
+
+
+def cmd_worker(args) -> int:
+    """`dask worker` set up for lugre-jax: one thread, the environment before JAX. This
+    process becomes it (exec), so signals sent to it reach the worker."""
+    from .runtime import worker_environment
+
+    extra = args.dask[1:] if args.dask[:1] == ["--"] else args.dask
+    command = [sys.executable, "-m", "distributed.cli.dask_worker", args.scheduler,
+               "--nthreads", "1", "--nworkers", str(args.nworkers),
+               "--preload", "lugre_jax.sweep.dask_preload", *extra]  # fmt: skip
+    os.execve(sys.executable, command, {**os.environ, **worker_environment()})
 
 
 def _positive_float(text: str) -> float:
@@ -344,6 +360,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help="no run: rewrite bench.md, plots (and --readme) from DIR/bench.json")
     be.set_defaults(func=cmd_bench)
 
+    wk = sub.add_parser("worker", help="start Dask workers for sweeps (--scheduler ADDRESS)",
+                        description="Start `dask worker` processes set up for lugre-jax "
+                        "sweeps: one thread each, one XLA thread, equinox's checks as NaN "
+                        "(docs/performance.md).")  # fmt: skip
+    wk.add_argument("scheduler", metavar="ADDRESS", help="the scheduler, tcp://HOST:8786")
+    wk.add_argument("--nworkers", type=_count, default=1, metavar="N",
+                    help="worker processes on this machine (one per core, say)")
+    wk.add_argument("dask", nargs=argparse.REMAINDER, metavar="...",
+                    help="further `dask worker` options, after --")
+    wk.set_defaults(func=cmd_worker)
+
     rep = sub.add_parser("reproduce", help="the paper's figures and tables, and where they differ")
     rep.add_argument("--out", default="results/paper", metavar="DIR")
     rep.set_defaults(func=cmd_reproduce)
@@ -369,7 +396,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .runtime import worker_environment
 
             os.environ.update(worker_environment())
-        if args.command not in ("sweep", "report"):  # a sweep's workers configure themselves
+        if args.command not in ("sweep", "report", "worker"):  # those set up their workers
             from .runtime import configure
 
             configure()

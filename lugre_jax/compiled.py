@@ -10,9 +10,9 @@ shapes, the sensitivity request), the JAX version and this package's source; num
 
 Processes that need the same solve at once (a sweep's workers, Dask workers sharing the
 cache directory) take turns on a file lock: the first traces, exports and compiles it,
-the others then only load it. The compiled executable itself is saved beside the export
-(`jax.experimental.serialize_executable`) and loaded directly where it was built for the
-same machine: 0.2-0.3 s, against 0.5 s to lower the export and find it in XLA's cache.
+the others then only load it. On a Dask cluster the exports are shared through its
+scheduler too (`share_exports`): one worker of the cluster traces a solve, every other
+one fetches it, and each machine compiles it once into its own cache.
 
 Where export is not possible (callbacks from equinox's runtime checks, which
 `EQX_ON_ERROR=nan` turns off; equinox reads it once, at import), the plain `jit` path is
@@ -31,6 +31,7 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -72,19 +73,6 @@ def _canonical(value):
     return value
 
 
-def _machine() -> str:
-    """What a serialized executable is specific to: the CPU and the XLA flags."""
-    import platform
-
-    cpu = ""
-    try:
-        cpu = next((line for line in Path("/proc/cpuinfo").read_text().splitlines()
-                    if line.startswith("flags")), "")  # fmt: skip
-    except OSError:
-        pass
-    return repr((platform.machine(), cpu, os.environ.get("XLA_FLAGS", "")))
-
-
 def export_path(name: str, key) -> Path | None:
     """Where the trace of `name` with static arguments `key` is exported (None: nowhere).
     Computed without importing JAX."""
@@ -123,10 +111,53 @@ def register_namedtuples(*types: type) -> None:
             _registered.add(cls)
 
 
+class SharedExports(Protocol):
+    """Exports shared beyond this machine (a Dask cluster's scheduler): `lock(name)` is a
+    context manager held by one process of the cluster at a time; `get(name)` the
+    serialized export or None; `put(name, data)` shares one."""
+
+    def lock(self, name: str): ...
+
+    def get(self, name: str) -> bytes | None: ...
+
+    def put(self, name: str, data: bytes) -> None: ...
+
+
+_shared: SharedExports | None = None
+origins: dict[str, str] = {}  # export name → "traced", "file" (this machine) or "shared"
+
+
+def share_exports(shared: SharedExports | None) -> None:
+    """Look for exports in `shared` before tracing, and share what is traced here."""
+    global _shared
+    _shared = shared
+
+
+def _trace_or_fetch(build, example, path: Path):
+    import jax
+
+    def trace():
+        return jax.export.export(jax.jit(build()))(*example).serialize()
+
+    if _shared is None:
+        origins[path.name] = "traced"
+        return trace()
+    with _shared.lock(path.name):
+        data = _shared.get(path.name)
+        if data is not None:
+            origins[path.name] = "shared"
+            return data
+        data = trace()
+        _shared.put(path.name, data)
+        origins[path.name] = "traced"
+        return data
+
+
 def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> Callable:
     """`build()` (the function to trace; called only where it must be traced) compiled for
     the call signature `example` (a tuple of the arguments as pytrees of
-    `jax.ShapeDtypeStruct`), traced once per machine (see the module docstring).
+    `jax.ShapeDtypeStruct`), traced once per machine, or per cluster with
+    `share_exports` (see the module docstring).
 
     `key`: a hashable description of everything else the trace depends on.
     """
@@ -141,39 +172,26 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
     try:
         with _turn(path):
             if path.exists():
-                traced = jax.export.deserialize(bytearray(path.read_bytes()))
+                data = path.read_bytes()
+                origins.setdefault(path.name, "file")
             else:
-                traced = jax.export.export(jax.jit(build()))(*example)
+                data = _trace_or_fetch(build, example, path)
                 tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-                tmp.write_bytes(traced.serialize())
+                tmp.write_bytes(data)
                 os.replace(tmp, path)
-            return _compiled(traced, example, path)
+            return _compiled(jax.export.deserialize(bytearray(data)), example)
     except Exception:  # noqa: BLE001 - any export problem: fall back to tracing here
         if os.environ.get("LUGRE_JAX_DEBUG_EXPORT"):
             raise
         return jax.jit(build())
 
 
-def _compiled(traced, example, path: Path):
-    """The executable of `traced`: loaded as saved for this machine, or compiled (here,
-    under the lock: from XLA's persistent cache, or compiled once) and saved."""
-    import pickle
-
+def _compiled(traced, example):
+    """The executable of `traced`, compiled here under the lock: found in XLA's persistent
+    cache, or compiled once and cached there for the processes waiting on the lock."""
     import jax
-    from jax.experimental import serialize_executable
 
-    digest = hashlib.sha256(_machine().encode()).hexdigest()[:16]
-    saved = path.with_name(f"{path.stem}-{digest}.executable")
-    if saved.exists():
-        try:
-            return serialize_executable.deserialize_and_load(*pickle.loads(saved.read_bytes()))
-        except Exception:  # noqa: BLE001 - another jaxlib or CPU after all: compile instead
-            pass
-    executable = jax.jit(traced.call).lower(*example).compile()
-    tmp = saved.with_name(f".{saved.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(pickle.dumps(serialize_executable.serialize(executable)))
-    os.replace(tmp, saved)
-    return executable
+    return jax.jit(traced.call).lower(*example).compile()
 
 
 def columns_example(shape) -> dict:

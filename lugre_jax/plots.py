@@ -71,51 +71,50 @@ def curves(
     return _save(fig, path)
 
 
-def scatter_against(
-    table, x_names, y_name: str, path: str | Path, *, log_names=(), title: str = ""
-) -> Path:
-    """`y_name` against each of `x_names` (one panel each), e.g. v_plateau vs parameters."""
-    k = len(x_names)
-    cols = min(k, 3)
-    rows = int(np.ceil(k / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
-    for ax, name in zip(axes.flat, x_names, strict=False):
-        ax.scatter(table[name], table[y_name], s=3, alpha=0.5)
+SCATTER_POINTS = 4000  # at most this many members drawn per panel (a uniform sample)
+
+
+def sweep_figure(table, varied, path: str | Path, *, log_names=(), sensitivity=None) -> Path:
+    """One figure of a sweep: v_plateau against each varied parameter, its distribution,
+    and, with sensitivities of v_plateau, the distribution of its elasticity to each
+    parameter. Drawn from at most `SCATTER_POINTS` members per panel, rasterized: a
+    figure of a million members costs what one of a few thousand does."""
+    from .solver.columns import elasticity_name
+
+    ok = table[table["status"] == "ok"]
+    shown = ok.sample(SCATTER_POINTS, random_state=0) if len(ok) > SCATTER_POINTS else ok
+    wrt = []
+    if sensitivity is not None and "v_plateau" in sensitivity.metrics:
+        wrt = [p for p in sensitivity.wrt if elasticity_name("v_plateau", p) in ok]
+    panels = len(varied) + 1 + (1 if wrt else 0)
+    cols = min(panels, 3)
+    rows = -(-panels // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False)
+    flat = list(axes.flat)
+    for ax, name in zip(flat, varied, strict=False):
+        ax.scatter(shown[name], shown["v_plateau"], s=2, alpha=0.5, rasterized=True)
         ax.set_xlabel(name)
-        ax.set_ylabel(y_name)
+        ax.set_ylabel("v_plateau [m/s]")
         if name in log_names:
             ax.set_xscale("log")
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[k:]:
-        ax.set_visible(False)
-    if title:
-        fig.suptitle(title)
-    return _save(fig, path)
-
-
-def histogram(values, path: str | Path, *, xlabel: str, title: str = "") -> Path:
-    values = np.asarray(values, dtype=float)
-    values = values[np.isfinite(values)]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.hist(values, bins=60)
-    ax.set_xlabel(xlabel)
+    ax = flat[len(varied)]
+    values = ok["v_plateau"].to_numpy(dtype=float)
+    ax.hist(values[np.isfinite(values)], bins=60)
+    ax.set_xlabel("v_plateau [m/s]")
     ax.set_ylabel("members")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
+    if wrt:
+        ax = flat[len(varied) + 1]
+        data = [ok[elasticity_name("v_plateau", p)].to_numpy(dtype=float) for p in wrt]
+        ax.boxplot([d[np.isfinite(d)] for d in data], orientation="horizontal", showfliers=False)
+        ax.set_yticks(range(1, len(wrt) + 1), wrt)
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set_xlabel("elasticity of v_plateau (θ/v)·∂v/∂θ")
+    for ax in flat:
+        ax.grid(alpha=0.3)
+    for ax in flat[panels:]:
+        ax.set_visible(False)
+    fig.suptitle(f"plateau velocity of {len(ok):,} ok members of {len(table):,}")
     return _save(fig, path)
-
-
-def sweep_figures(table, varied, out_dir: str | Path, *, log_names=(), sensitivity=None) -> list[Path]:
-    """v_plateau against each varied parameter, and its distribution."""
-    out_dir = Path(out_dir)
-    ok = table[table["status"] == "ok"]
-    paths = [
-        scatter_against(ok, list(varied), "v_plateau", out_dir / "v_plateau_vs_params.png",
-                        log_names=log_names, title=f"plateau velocity ({len(ok)} ok members)"),
-        histogram(ok["v_plateau"], out_dir / "v_plateau_hist.png", xlabel="v_plateau [m/s]",
-                  title="distribution of the plateau velocity"),
-    ]  # fmt: skip
-    return paths
 
 
 def tornado(summary, path: str | Path, *, title: str) -> Path:
@@ -204,3 +203,109 @@ def _log_log(fig, ax, path, xlabel: str, ylabel: str, title: str) -> Path:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+# --- the classic LuGre experiments (`experiments/classic.py`) ----------------------------
+
+
+def _panels(rows: int, cols: int, size: tuple[float, float]):
+    fig, axes = plt.subplots(rows, cols, figsize=size, squeeze=False)
+    return fig, axes
+
+
+def _finish(fig, axes, title: str, path: Path) -> Path:
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def stick_slip(traj, summary, path: Path, *, fs: float, fc: float, title: str) -> Path:
+    """Stick-slip: positions, velocity with the slip onsets, spring and friction forces."""
+    fig, axes = _panels(3, 1, (9, 8))
+    t = traj["t"]
+    ax = axes[0, 0]
+    ax.plot(t, traj["x_spring"], "--", lw=1, label="spring end")
+    ax.plot(t, traj["x"], lw=1.2, label="mass x")
+    ax.set_ylabel("position [m]")
+    ax.legend(fontsize=8)
+    ax = axes[1, 0]
+    ax.plot(t, traj["v"], lw=1.2)
+    for onset in summary["slip_onsets_s"]:
+        ax.axvline(onset, color="k", lw=0.6, alpha=0.4)
+    ax.set_ylabel("velocity v [m/s]")
+    ax = axes[2, 0]
+    ax.plot(t, traj["F_applied"], lw=1, label="spring force")
+    ax.plot(t, traj["F"], lw=1.2, label="friction force F")
+    ax.axhline(fs, ls=":", color="k", lw=0.8, label="Fs, Fc")
+    ax.axhline(fc, ls=":", color="k", lw=0.8)
+    ax.set_ylabel("force [N]")
+    ax.set_xlabel("time t [s]")
+    ax.legend(fontsize=8, loc="lower right")
+    return _finish(fig, axes, title, path)
+
+
+def presliding(traj, summary, path: Path, *, title: str) -> Path:
+    """Presliding: the force profile and displacement, and the hysteresis loop."""
+    fig, axes = _panels(1, 2, (12, 4.8))
+    t, x_um = traj["t"], traj["x"] * 1e6
+    ax = axes[0, 0]
+    ax.plot(t, x_um, lw=1.2, color="C0")
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("displacement x [µm]", color="C0")
+    twin = ax.twinx()
+    twin.plot(t, traj["F_applied"], lw=1, color="C1")
+    twin.set_ylabel("applied force [N]", color="C1")
+    ax.set_title("force profile and displacement")
+    ax = axes[0, 1]
+    ax.plot(traj["F_applied"], x_um, lw=1.2)
+    ax.plot(traj["F_applied"][0], x_um[0], "ko", ms=4, label="start")
+    ax.set_xlabel("applied force [N]")
+    ax.set_ylabel("displacement x [µm]")
+    ax.set_title(f"hysteresis: max |x| = {summary['max_abs_x_m'] * 1e6:.1f} µm, "
+                 f"max |v| = {summary['max_abs_v_m_s']:.1e} m/s")  # fmt: skip
+    ax.legend(fontsize=8)
+    return _finish(fig, axes, title, path)
+
+
+def frictional_lag(loops, summary, steady_v, steady_f, path: Path, *, title: str) -> Path:
+    """Frictional lag: friction against velocity, one loop per ω, and the steady curve."""
+    fig, axes = _panels(1, 1, (8, 5.5))
+    ax = axes[0, 0]
+    ax.plot(steady_v * 1e3, steady_f, "k--", lw=1, label="steady state g(v) + σ2·v")
+    for omega, width in zip(summary["omegas_rad_s"], summary["max_force_gap_N"], strict=True):
+        loop = loops[omega]
+        ax.plot(loop["v_prescribed"] * 1e3, loop["F"], lw=1.3,
+                label=f"ω = {omega:g} rad/s (max gap {width:.3f} N)")  # fmt: skip
+    ax.set_xlabel("velocity v [mm/s]")
+    ax.set_ylabel("friction force F [N]")
+    ax.legend(fontsize=8)
+    return _finish(fig, axes, title, path)
+
+
+def breakaway(runs, summary, path: Path, *, title: str) -> Path:
+    """Break-away: friction against the rising applied force, and the break-away force
+    against the force rate."""
+    fig, axes = _panels(1, 2, (12, 4.8))
+    ax = axes[0, 0]
+    rates = summary["rates_N_s"]
+    for r in rates[:: max(1, len(rates) // 5)]:
+        traj = runs[r]
+        ax.plot(traj["F_applied"], traj["F"], lw=1.1, label=f"r = {r:.3g} N/s")
+    ax.set_xlabel("applied force r·t [N]")
+    ax.set_ylabel("friction force F [N]")
+    ax.set_title("friction force while the applied force rises")
+    ax.legend(fontsize=8)
+    ax = axes[0, 1]
+    ax.semilogx(rates, summary["breakaway_force_N"], "o-", label="break-away force (peak F)")
+    ax.semilogx(rates, summary["applied_force_at_breakaway_N"], "s--", ms=4,
+                label="applied force at that instant")  # fmt: skip
+    ax.axhline(summary["Fs_N"], ls=":", color="k", lw=0.8)
+    ax.axhline(summary["Fc_N"], ls=":", color="k", lw=0.8)
+    ax.annotate("Fs", (rates[0], summary["Fs_N"]), va="bottom", fontsize=8)
+    ax.annotate("Fc", (rates[0], summary["Fc_N"]), va="bottom", fontsize=8)
+    ax.set_xlabel("rate of the applied force r [N/s]")
+    ax.set_ylabel("force [N]")
+    ax.set_title("break-away force against the force rate")
+    ax.legend(fontsize=8)
+    return _finish(fig, axes, title, path)

@@ -16,16 +16,15 @@ import pandas as pd
 import pytest
 from distributed import Client
 
-from lugre_jax import SolverSettings
+from lugre_jax.runtime import SOLVER_XLA_FLAGS
 from lugre_jax.sweep import load_config, run_sweep
-from lugre_jax.sweep.dask_executor import ChunkLostError, DaskExecutor, SchedulerError
-from lugre_jax.sweep.executors import WORKER_XLA_FLAGS, InProcess
-from lugre_jax.sweep.task import ChunkTask
+from lugre_jax.sweep.dask_executor import DaskExecutor, SchedulerError
+from lugre_jax.sweep.executors import InProcess
 
 DASK = str(Path(sys.executable).with_name("dask"))
 START_TIMEOUT = 120  # s: a cold worker on a loaded 2-core machine; a bound on a hang only
 
-# 24 members in 6 chunks of 4: enough chunks that a killed worker leaves work behind.
+# 24 members in 6 segments of 4: enough tasks that a killed worker leaves work behind.
 CONFIG = """
 [sweep]
 method = "sobol"
@@ -43,7 +42,7 @@ high = 0.4e-6
 t1 = 1.0
 
 [execution]
-chunk_size = 4
+segment = 4
 """
 
 
@@ -83,10 +82,11 @@ class Processes:
         self.root = root
         self.started: list[subprocess.Popen] = []
 
-    def _spawn(self, name: str, args: list[str], env=None) -> subprocess.Popen:
+    def _spawn(self, name: str, args: list[str], env=None, dask: bool = True) -> subprocess.Popen:
         log = open(self.root / f"{name}.log", "w")  # noqa: SIM115 (closed with the process)
         env = {**os.environ, **(env or {})}
-        proc = subprocess.Popen([DASK, *args], stdout=log, stderr=subprocess.STDOUT, env=env)
+        command = [DASK, *args] if dask else args
+        proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env)
         log.close()  # the child holds its own copy
         self.started.append(proc)
         return proc
@@ -102,11 +102,17 @@ class Processes:
             time.sleep(0.1)
         raise RuntimeError(f"scheduler did not start; see {self.root / name}.log")
 
-    def worker(self, address: str, name: str) -> subprocess.Popen:
-        # No nanny: SIGKILL on this pid is the death of the worker, not a restart.
-        args = ["worker", address, "--name", name, "--nthreads", "1", "--no-nanny"]
-        args += ["--host", "127.0.0.1", "--no-dashboard", "--death-timeout", "60"]
-        return self._spawn(name, [*args, "--local-directory", str(self.root / name)])
+    def worker(self, address: str, name: str, *, nanny: bool = False, plain: bool = False,
+               env=None) -> subprocess.Popen:  # fmt: skip
+        """A worker as a user starts one: `lugre-jax worker` (or, `plain`, a bare
+        `dask worker`). No nanny by default: SIGKILL on this pid is the worker's death."""
+        options = ["--name", name, "--host", "127.0.0.1", "--no-dashboard",
+                   "--death-timeout", "60", "--local-directory", str(self.root / name)]
+        options += [] if nanny else ["--no-nanny"]
+        if plain:
+            return self._spawn(name, ["worker", address, "--nthreads", "1", *options], env)
+        command = [sys.executable, "-m", "lugre_jax.cli", "worker", address, "--", *options]
+        return self._spawn(name, command, env, dask=False)
 
     def kill_all(self) -> None:
         for proc in reversed(self.started):
@@ -131,11 +137,13 @@ def wait_for_workers(address: str, count: int) -> None:
 
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
-    """A scheduler and two single-threaded workers, started like `dask` on a real cluster."""
-    with processes(tmp_path_factory.mktemp("cluster")) as procs:
+    """A scheduler and two workers started with `lugre-jax worker`, each with a cache
+    directory of its own, empty: as two machines of a real cluster."""
+    root = tmp_path_factory.mktemp("cluster")
+    with processes(root) as procs:
         address = procs.scheduler()
-        procs.worker(address, "worker-0")
-        procs.worker(address, "worker-1")
+        for i in range(2):
+            procs.worker(address, f"worker-{i}", env={"LUGRE_JAX_CACHE": str(root / f"cache-{i}")})
         wait_for_workers(address, 2)
         yield procs, address
 
@@ -156,7 +164,8 @@ def test_local_cluster_matches_in_process(config, reference, tmp_path):
     assert described["kind"] == "dask" and described["cluster"] == "local:2"
     assert len(described["workers"]) == 2
     assert x64 == (True, True)
-    assert all(WORKER_XLA_FLAGS in f for f in flags)
+    assert all(SOLVER_XLA_FLAGS in f for f in flags)
+    assert described["worker_problems"] == {}
 
 
 def _worker_runtime():
@@ -166,6 +175,8 @@ def _worker_runtime():
 
 
 def test_external_scheduler_matches_in_process(config, reference, cluster, tmp_path):
+    """Workers on two "machines" (their own, empty caches): one of them traces the solve,
+    the other fetches it through the scheduler; both compile it into their own cache."""
     _, address = cluster
     with DaskExecutor(address) as executor:
         result = run_sweep(config, tmp_path / "out", executor=executor, progress=False,
@@ -173,24 +184,27 @@ def test_external_scheduler_matches_in_process(config, reference, cluster, tmp_p
     assert_same_table(result.table, reference)
     described = result.run["executor"]
     assert described["scheduler"] == address and described["cluster"] == "external"
-    assert len(described["workers"]) == 2
+    assert len(described["workers"]) == 2 and described["worker_problems"] == {}
+    origins = [o for solves in described["solves"].values() for o in solves.values()
+               if o != "file"]  # fmt: skip
+    assert sorted(origins) == ["shared", "traced"], described["solves"]
 
 
 class KillWhenBusy:
     """An executor that SIGKILLs the `victim` worker once a first result is in and the victim
-    holds a chunk; results pass through unchanged."""
+    holds a segment; results pass through unchanged."""
 
     def __init__(self, executor: DaskExecutor, victim: subprocess.Popen, victim_name: str):
         self.executor, self.victim, self.victim_name = executor, victim, victim_name
-        self.lost: list[str] = []  # chunks the victim held (running or assigned) when it died
-        self.yielded: list[str] = []
+        self.lost: list[str] = []  # task keys the victim held (running or assigned)
+        self.yielded: list[int] = []  # members, as their rows came back
 
-    def map_unordered(self, fn, tasks, local=None):
-        for result in self.executor.map_unordered(fn, tasks, local):
+    def run(self, spec, segments):
+        for rows in self.executor.run(spec, segments):
             if self.victim.poll() is None:
                 self.lost = self._kill_when_busy()
-            self.yielded.append(result.name)
-            yield result
+            self.yielded += rows.columns["member"].tolist()
+            yield rows
 
     def _kill_when_busy(self) -> list[str]:
         client = self.executor.client
@@ -198,12 +212,11 @@ class KillWhenBusy:
         (address,) = (a for a, w in workers.items() if w["name"] == self.victim_name)
         deadline = time.monotonic() + START_TIMEOUT
         while not (keys := client.processing([address])[address]):
-            assert time.monotonic() < deadline, "the victim never got a chunk"
+            assert time.monotonic() < deadline, "the victim never got a segment"
             time.sleep(0.01)
         os.kill(self.victim.pid, signal.SIGKILL)
         self.victim.wait(timeout=30)
-        # Keys are f"{fn.__name__}-{chunk name}-{token}".
-        return [key.removeprefix("solve_chunk-").rsplit("-", 1)[0] for key in keys]
+        return list(keys)
 
     def close(self):
         self.executor.close()
@@ -224,11 +237,9 @@ def test_sweep_survives_killed_worker(config, reference, cluster, tmp_path):
         result = run_sweep(config, tmp_path / "out", executor=executor, progress=False,
                            plots=False)  # fmt: skip
     assert victim.returncode == -signal.SIGKILL
-    assert executor.lost, "the victim died holding no chunk: nothing was tested"
-    # Every chunk came back exactly once, those that died with the victim included.
-    assert sorted(executor.yielded) == sorted(result.store.done())
-    assert len(executor.yielded) == result.run["chunks"] == 6
-    assert set(executor.lost) <= set(executor.yielded)
+    assert executor.lost, "the victim died holding no segment: nothing was tested"
+    # Every member came back exactly once, those that died with the victim included.
+    assert sorted(executor.yielded) == list(range(24))
     assert_same_table(result.table, reference)
 
 
@@ -274,15 +285,46 @@ def test_scheduler_without_workers_raises(tmp_path):
             DaskExecutor(address, connect_timeout=1.0)
 
 
-def test_chunk_that_kills_every_worker_raises(tmp_path):
-    # No second chances (allowed-failures = 0): one death and Dask gives the chunk up.
+def test_member_that_kills_every_worker_fails_alone(config, reference, tmp_path):
+    """No second chances (allowed-failures = 0): a segment whose worker dies is given up by
+    Dask at once, solved again in halves, down to the member that kills its worker, which
+    gets status solver_failed; the others are solved."""
     with processes(tmp_path) as procs:
         address = procs.scheduler(env={"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"})
-        procs.worker(address, "worker")
-        poison = ChunkTask("poison", np.arange(1), {}, {}, SolverSettings(), 1)
+        # With a nanny: each death is followed by a fresh worker.
+        procs.worker(address, "worker", nanny=True,
+                     env={"LUGRE_JAX_TEST_KILL_ON_MEMBER": "5"})  # fmt: skip
+        wait_for_workers(address, 1)
         with DaskExecutor(address, connect_timeout=START_TIMEOUT) as executor:
-            with pytest.raises(ChunkLostError, match="poison"):
-                list(executor.map_unordered(lambda task: os._exit(1), [poison]))
+            table = run_sweep(config, tmp_path / "out", executor=executor, progress=False,
+                              plots=False).table  # fmt: skip
+    assert table.loc[5, "status"] == "solver_failed"
+    others = table.drop(index=5)
+    assert set(others["status"]) == {"ok"}
+    np.testing.assert_allclose(others["v_plateau"], reference["v_plateau"].drop(index=5),
+                               rtol=1e-10)  # fmt: skip
+
+
+def test_workers_set_up_wrongly_are_named(config, tmp_path, capsys):
+    """A bare `dask worker` (no preload, two threads) is named with what it lacks, on
+    stderr and in run.json; the sweep still runs."""
+    from lugre_jax import cli
+
+    with processes(tmp_path) as procs:
+        address = procs.scheduler()
+        env = {k: v for k, v in os.environ.items() if k not in ("EQX_ON_ERROR", "XLA_FLAGS")}
+        procs._spawn("bare", ["worker", address, "--nthreads", "2", "--no-nanny", "--host",
+                              "127.0.0.1", "--no-dashboard"], env)  # fmt: skip
+        wait_for_workers(address, 1)
+        path = tmp_path / "c.toml"
+        path.write_text(CONFIG)
+        out = tmp_path / "out"
+        assert cli.main(["sweep", str(path), "--out", str(out), "--no-progress", "--no-plots",
+                         "--scheduler", address]) == 0  # fmt: skip
+    err = capsys.readouterr().err
+    assert "EQX_ON_ERROR" in err and "XLA_FLAGS lacks" in err and "2 threads" in err, err
+    problems = json.loads((out / "run.json").read_text())["executor"]["worker_problems"]
+    assert len(problems) == 1 and len(next(iter(problems.values()))) == 3
 
 
 def test_cli_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys):

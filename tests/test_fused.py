@@ -98,4 +98,5 @@ def test_is_the_sweep_default():
 
     config = parse_config({"sweep": {"method": "grid"}, "params": {"m": {"values": [82.0]}}})
     assert config.simulation.solver == "FusedKvaerno3"
-    assert isinstance(solve._make_solver(config.simulation), FusedKvaerno3)
+    solver = solve.make_solver(config.simulation.structure(), config.simulation.numbers())
+    assert isinstance(solver, FusedKvaerno3)

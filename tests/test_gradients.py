@@ -82,7 +82,7 @@ def test_no_nan_gradients_over_four_parameter_corners():
 
 def test_stage_tangents_equal_those_of_lineax_lu():
     """An implicit step's tangent, with its stages' tangents solved by the Newton
-    iterations' own linear solver (`solve._stage_tangents_by`), equals the one of
+    iterations' own linear solver (`solve.stage_tangents_by`), equals the one of
     optimistix's default (lineax's LU: a LAPACK factorization in the compiled step)."""
     term = diffrax.ODETerm(lambda t, y, p: cylinder.scaled_rates(t, y, p))
     y0 = tuple(jnp.asarray(v) for v in (0.05, 0.5, 0.9, 0.8))  # scaled, mid-transient
@@ -100,7 +100,7 @@ def test_stage_tangents_equal_those_of_lineax_lu():
             lowered = jax.jit(jax.jacfwd(step)).lower(jnp.array([82.0, 1e8]))
         return lowered.as_text(), np.asarray(lowered.compile()(jnp.array([82.0, 1e8])))
 
-    text, ours = jacobian(solve._stage_tangents_by(CylinderSolve()))
+    text, ours = jacobian(solve.stage_tangents_by(CylinderSolve()))
     default_text, reference = jacobian(contextlib.nullcontext())
     assert "getrf" in default_text and "getrf" not in text
     scale = np.abs(reference).max(axis=0)
@@ -115,7 +115,8 @@ def test_solve_traces_with_the_stage_adjoint(monkeypatch):
         used.append(type(linear_solver).__name__)
         return contextlib.nullcontext()
 
-    monkeypatch.setattr(solve, "_stage_tangents_by", recording)
+    monkeypatch.setattr(solve, "stage_tangents_by", recording)
     settings = lj.SolverSettings(solver="Kvaerno3", n_save=0, linear_solver="small")
-    jax.eval_shape(lambda p: solve.solve(p, settings).status, Params())
+    jax.eval_shape(lambda p: solve.solve(p, settings.structure(), settings.numbers()).status,
+                   Params())
     assert used == ["SmallInverse"]

@@ -11,7 +11,7 @@ from lugre_jax.model import cylinder, friction
 from lugre_jax.model.params import Params
 from lugre_jax.solver.batch import run_batch
 from lugre_jax.solver.linsolve import _ZEROS, CylinderSolve, SmallInverse
-from lugre_jax.solver.solve import SolverSettings
+from lugre_jax.solver.settings import SolverSettings
 
 
 def _jacobian(p, y, model):

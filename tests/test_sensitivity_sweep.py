@@ -31,9 +31,7 @@ high = 1e7
 scale = "log"
 [simulation]
 t1 = 1.5
-solver = "Kvaerno3"
 [execution]
-chunk_size = 32
 workers = 0
 [sensitivity]
 metrics = ["v_plateau", "v_peak"]

@@ -1,4 +1,5 @@
-"""The sweep engine: same values however members are batched, nothing lost, bad configs refused."""
+"""The sweep engine: the same values however members are batched, nothing lost, bad input
+refused."""
 
 import json
 import os
@@ -15,8 +16,8 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
-from lugre_jax.sweep import ConfigError, load_config, run_sweep
-from lugre_jax.sweep.executors import InProcess, ProcessPool, _ready
+from lugre_jax.sweep import ConfigError, load_config, members, run_sweep
+from lugre_jax.sweep.executors import InProcess
 from lugre_jax.sweep.store import StoreError
 
 SMALL = """
@@ -36,11 +37,13 @@ high = 5e8
 scale = "log"
 [simulation]
 t1 = 1.0
-solver = "Kvaerno3"
 [execution]
-chunk_size = 8
 workers = 0
 """
+
+
+# 8 slots: the 24 members come and go through the slots, a few per call.
+NARROW = "workers = 0\nwidth = 8\nsegment = 2"
 
 
 def write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
@@ -78,9 +81,11 @@ def test_sweep_writes_table_run_and_plots(reference_sweep, small_config):
     assert saved["status_counts"] == {"ok": 24}
     assert saved["versions"]["jax"] == jax.__version__
     assert saved["members_per_second"] > 0
-    assert {p.name for p in store.plots_dir.glob("*.png")} == {
-        "v_plateau_vs_params.png", "v_plateau_hist.png",
-    }  # fmt: skip
+    # Slot-steps ÷ the members' own steps: at least 1, and what the rows add up to.
+    assert saved["lockstep"] >= 1.0 and saved["member_steps"] == int(table["num_steps"].sum())
+    assert set(saved["seconds"]) == {"setup", "solve", "assemble", "plots", "total"}
+    assert [p.name for p in store.plots_dir.glob("*.png")] == ["sweep.png"]
+    assert not store.lock_path.exists() or store.lock_path.read_text()  # released
 
 
 def test_sweep_plateau_matches_steady_state(reference_sweep, small_config):
@@ -99,17 +104,42 @@ def test_batched_equals_looped(reference_sweep, small_config):
         looped = lj.simulate(lj.Params(m=row.m, C=row.C, E=row.E), t1=settings.t1,
                              solver=settings.solver, n_save=settings.n_save).metrics  # fmt: skip
         for key in ["v_plateau", "v_peak", "t_peak", "p2_peak", "x_end"]:
-            assert getattr(row, key) == pytest.approx(looped[key], rel=1e-10, abs=0), key
-        # Unbatched code compiles to other fused kernels (other rounding), which can tip a
-        # borderline step acceptance: values agree to 1e-10, step counts to a few steps.
-        assert abs(row.num_steps - looped["num_steps"]) <= 0.03 * looped["num_steps"]
+            # Unbatched code compiles to other kernels (other rounding), which can tip a
+            # borderline step acceptance: values agree to the tolerance's order.
+            assert getattr(row, key) == pytest.approx(looped[key], rel=1e-6, abs=0), key
 
 
-def test_chunking_and_ordering_do_not_change_values(reference_sweep, small_config, tmp_path):
-    config = load_config(small_config.path, {"execution.chunk_size": 16, "execution.order": "none"})
-    other = run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False, plots=False)
-    np.testing.assert_allclose(_numeric(other.table), _numeric(reference_sweep.table), rtol=1e-12)
-    assert list(other.table["status"]) == list(reference_sweep.table["status"])
+def test_values_do_not_depend_on_order_or_segments(reference_sweep, small_config, tmp_path):
+    """A member's arithmetic is its own slot's: neither its neighbours nor the segments it
+    arrived in change its values (bit for bit where the slots vectorize alike)."""
+    runs = []
+    for order, segment in (("cost", 2), ("none", 5)):
+        config = load_config(small_config.path, {"execution.order": order,
+                                                 "execution.segment": segment,
+                                                 "execution.width": 8})  # fmt: skip
+        runs.append(run_sweep(config, tmp_path / order, executor=InProcess(), progress=False,
+                              plots=False).table)  # fmt: skip
+    np.testing.assert_array_equal(_numeric(runs[0]), _numeric(runs[1]))
+    assert list(runs[0]["status"]) == list(runs[1]["status"])
+    # 8 slots or 256: other vector code (XLA vectorizes by 8 lanes), the same values up to
+    # rounding, which can tip a step's acceptance: agreement to the solver tolerance.
+    np.testing.assert_allclose(runs[0]["v_plateau"], reference_sweep.table["v_plateau"],
+                               rtol=2e-6)  # fmt: skip
+
+
+def test_slots_agree_with_chunks(reference_sweep, small_config, tmp_path):
+    """The continuous loop and the chunked `diffeqsolve` path: the same method, so the
+    same values to within the solver's tolerance (rtol 1e-6), not necessarily the same
+    steps (XLA vectorizes the two differently, which can tip a step's acceptance)."""
+    config = load_config(small_config.path, {"execution.batching": "chunks",
+                                             "execution.chunk_size": 8})  # fmt: skip
+    chunks = run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False,
+                       plots=False).table  # fmt: skip
+    slots = reference_sweep.table
+    assert list(chunks["status"]) == list(slots["status"])
+    for key in ("v_plateau", "v_peak", "p2_peak", "p2_plateau", "x_end"):
+        np.testing.assert_allclose(chunks[key], slots[key], rtol=2e-6, err_msg=key)
+    np.testing.assert_allclose(chunks["t_peak"], slots["t_peak"], rtol=1e-3)
 
 
 def test_failed_members_get_status_and_nan(small_config, tmp_path):
@@ -133,48 +163,7 @@ def test_retry_pass_rescues_stuck_members(reference_sweep, small_config, tmp_pat
     retried = result.table["pass"] == "retry"
     assert retried.any() and result.run["retried_members"] == int(retried.sum())
     np.testing.assert_allclose(result.table["v_plateau"], reference_sweep.table["v_plateau"],
-                               rtol=1e-12)  # fmt: skip
-
-
-# `_ready` returns the pid of the process that ran it: who solved each task.
-def test_process_pool_gives_every_task_once_to_the_workers():
-    pool = ProcessPool(2)
-    try:
-        pids = list(pool.map_unordered(_ready, range(7)))
-    finally:
-        pool.close()
-    assert len(pids) == 7 and os.getpid() not in pids and pool.solved_here == 0
-
-
-def test_process_pool_solves_a_few_tasks_here_without_starting_workers():
-    pool = ProcessPool(2)
-    count = ProcessPool.SOLVE_HERE_MAX
-    pids = list(pool.map_unordered(_ready, range(count), local=lambda task: True))
-    pool.close()
-    assert pids == [os.getpid()] * count and not pool.describe()["workers_started"]
-
-
-def test_process_pool_solves_the_first_task_here_then_starts_workers():
-    pool = ProcessPool(2)
-    count = 3 * ProcessPool.SOLVE_HERE_MAX
-    try:
-        pids = list(pool.map_unordered(_ready, range(count), local=lambda task: True))
-    finally:
-        pool.close()
-    # The first task (on a cold cache: the compile, shared through the export) is always
-    # solved here; the rest by whoever is free. This process is one of the 2 workers.
-    assert len(pids) == count and pids[0] == os.getpid()
-    described = pool.describe()
-    assert described["workers_started"] and described["workers_spawned"] == 1
-    assert pool.solved_here >= 1
-
-
-def test_process_pool_of_one_worker_that_can_solve_here_spawns_none():
-    pool = ProcessPool(1)
-    count = 3 * ProcessPool.SOLVE_HERE_MAX
-    pids = list(pool.map_unordered(_ready, range(count), local=lambda task: True))
-    pool.close()
-    assert pids == [os.getpid()] * count and not pool.describe()["workers_started"]
+                               rtol=1e-6)  # fmt: skip
 
 
 def test_existing_dir_refused_without_resume(reference_sweep, small_config):
@@ -188,84 +177,146 @@ def test_resume_refuses_other_config(reference_sweep, small_config):
         run_sweep(other, reference_sweep.store.root, resume=True, executor=InProcess())
 
 
-# The CLI as from an interactive terminal, with a pause after each chunk is saved:
+def test_a_directory_holds_one_running_sweep(reference_sweep, small_config, tmp_path):
+    from lugre_jax.sweep.store import SweepStore
+
+    holder = SweepStore(tmp_path / "busy")
+    holder.lock()
+    try:
+        with pytest.raises(StoreError, match=f"in use by process {os.getpid()}"):
+            SweepStore(tmp_path / "busy").lock()
+    finally:
+        holder.release()
+    SweepStore(tmp_path / "busy").lock()  # free again
+    # A lock left by a dead process does not block: the OS releases it with the process.
+    code = (f"from lugre_jax.sweep.store import SweepStore; SweepStore({str(tmp_path / 'd')!r})"
+            ".lock(); import os; os.kill(os.getpid(), 9)")  # fmt: skip
+    subprocess.run([sys.executable, "-c", code], check=False)
+    assert (tmp_path / "d" / ".lock").exists()
+    SweepStore(tmp_path / "d").lock()
+
+
+# The CLI as from an interactive terminal, with a pause after each part is saved:
 # - Ctrl-C raises KeyboardInterrupt. A child inherits an *ignored* SIGINT from its parent,
-#   and the test process may have one (seen in the full suite, not in this module alone:
-#   the sweep then ran to the end with exit status 0);
-# - the signal lands while work remains, however fast the machine solves the small chunks.
+#   and the test process may have one;
+# - the signal lands while work remains, however fast the machine solves the members.
 _SLOW_CLI = """
 import signal, sys, time
 signal.signal(signal.SIGINT, signal.default_int_handler)
 from lugre_jax.sweep import store
-write = store.SweepStore.write_chunk
+write = store.SweepStore.write_part
 def slow(self, *args, **kwargs):
-    write(self, *args, **kwargs)
+    out = write(self, *args, **kwargs)
     time.sleep(0.25)
-store.SweepStore.write_chunk = slow
+    return out
+store.SweepStore.write_part = slow
 from lugre_jax import cli
 sys.exit(cli.main(sys.argv[1:]))
 """
 
 
-def _cli(*args, slow: bool = False):
+def _cli(*args, slow: bool = False, env=None):
     command = [sys.executable, *(("-c", _SLOW_CLI) if slow else ("-m", "lugre_jax.cli")), *args]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
     return subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)  # fmt: skip
 
 
-def _wait_for_chunks(out: Path, count: int, proc, timeout: float = 240.0) -> None:
+def _wait_for_parts(out: Path, count: int, proc, timeout: float = 240.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if len(list((out / "chunks").glob("chunk-*.parquet"))) >= count:
+        if len(list((out / "parts").glob("main-*.parquet"))) >= count:
             return
         if proc.poll() is not None:
             raise AssertionError(f"sweep ended early: {proc.communicate()}")
         time.sleep(0.05)
-    raise AssertionError("no chunk written in time")
+    raise AssertionError("no part written in time")
+
+
+def _saved_members(out: Path) -> list[int]:
+    return sorted(m for f in (out / "parts").glob("main-*.parquet")
+                  for m in pd.read_parquet(f, columns=["member"])["member"])  # fmt: skip
 
 
 @pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGINT], ids=["kill", "ctrl-c"])
 def test_resume_after_interruption(reference_sweep, small_config, tmp_path, how):
     out = tmp_path / "out"
-    # Small chunks (12 of them), so the signal lands while work remains.
-    args = ["sweep", small_config.path, "--out", str(out), "--no-progress", "--no-plots",
-            "--chunk-size", "2"]  # fmt: skip
+    # Few slots and small segments: members finish (and are saved, a part per call) all
+    # along the sweep, so the signal lands while work remains.
+    config = write(tmp_path, SMALL.replace("workers = 0", NARROW))
+    args = ["sweep", str(config), "--out", str(out), "--no-progress", "--no-plots"]
     proc = _cli(*args, slow=True)
-    _wait_for_chunks(out, 1, proc)
+    _wait_for_parts(out, 1, proc)
     proc.send_signal(how)
     _, stderr = proc.communicate(timeout=60)
-    saved = len(list((out / "chunks").glob("*.parquet")))
     if how == signal.SIGINT:
         assert proc.returncode == 130 and "--resume" in stderr, stderr
     assert not (out / "results.parquet").exists()
-    assert 1 <= saved < 12
-    # Chunk files are whole (atomic rename): every saved one reads back.
-    for f in (out / "chunks").glob("*.parquet"):
-        assert len(pd.read_parquet(f)) == 2
+    saved = _saved_members(out)
+    assert 1 <= len(saved) < 24 and len(set(saved)) == len(saved)
     assert cli.main([*args, "--resume"]) == 0
     table = pd.read_parquet(out / "results.parquet")
     assert list(table["member"]) == list(range(24))
-    np.testing.assert_allclose(_numeric(table), _numeric(reference_sweep.table), rtol=1e-12)
+    np.testing.assert_allclose(_numeric(table), _numeric(reference_sweep.table), rtol=1e-13)
 
 
 def test_cli_sweep_on_workers_matches_in_process(reference_sweep, small_config, tmp_path):
-    # The default executor, as a user gets it: this process compiles and exports the solve
-    # on its first chunk while the second worker starts, then both take chunks.
+    # The default executor, as a user gets it: worker processes that load (or compile and
+    # export, then load) the solve while this process only coordinates.
     out = tmp_path / "out"
     proc = _cli("sweep", small_config.path, "--out", str(out), "--no-progress", "--no-plots",
-                "--workers", "2", "--chunk-size", "2")  # fmt: skip
-    _, stderr = proc.communicate(timeout=600)
+                "--workers", "2")  # fmt: skip
+    stdout, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stderr
+    assert "plots" not in stdout  # says only what was done
     described = json.loads((out / "run.json").read_text())["executor"]
-    assert described["kind"] == "process-pool" and described["workers_started"]
-    assert described["workers_spawned"] == 1 and described["chunks_solved_in_parent"] >= 1
+    assert described["kind"] == "process-pool" and described["workers"] == 2
     table = pd.read_parquet(out / "results.parquet")
     assert list(table["status"]) == list(reference_sweep.table["status"])
-    # Workers and this process compile under other XLA flags and equinox settings than the
-    # test process (other kernels): values agree to well within the solver tolerance.
+    # The workers compile under the same XLA flags and equinox settings as each other, not
+    # as this test process (other kernels): values agree to within the solver tolerance.
     np.testing.assert_allclose(table["v_plateau"], reference_sweep.table["v_plateau"],
                                rtol=1e-7)  # fmt: skip
+
+
+def test_killed_worker_loses_nothing(reference_sweep, small_config, tmp_path):
+    """A worker SIGKILLed mid-sweep (as the OOM killer would): its members are solved
+    again by its replacement, every member exactly once, the same values."""
+    out = tmp_path / "out"
+    config = write(tmp_path, SMALL.replace("workers = 0", "workers = 2\nsegment = 3\nwidth = 8"))
+    # The first worker given member 0 dies (SIGKILL) when it gets it; its replacement lives.
+    marker = tmp_path / "killed"
+    proc = _cli("sweep", str(config), "--out", str(out), "--no-progress", "--no-plots",
+                env={"LUGRE_JAX_TEST_KILL_ON_MEMBER": f"0:{marker}"})  # fmt: skip
+    _, stderr = proc.communicate(timeout=600)
+    proc.stderr = stderr
+    assert proc.returncode == 0, proc.stderr
+    assert marker.exists(), "no worker was killed: nothing was tested"
+    run = json.loads((out / "run.json").read_text())
+    assert run["executor"]["worker_deaths"] == 1
+    table = pd.read_parquet(out / "results.parquet")
+    assert list(table["member"]) == list(range(24)) and set(table["status"]) == {"ok"}
+    np.testing.assert_allclose(table["v_plateau"], reference_sweep.table["v_plateau"],
+                               rtol=1e-7)  # fmt: skip
+
+
+def test_member_that_kills_every_worker_is_isolated(reference_sweep, small_config, tmp_path):
+    """A member whose solve kills its worker each time: solved alone after two deaths, it
+    gets status solver_failed; every other member is solved as usual."""
+    out = tmp_path / "out"
+    config = write(tmp_path, SMALL.replace("workers = 0", "workers = 2\nsegment = 3\nwidth = 8"))
+    proc = _cli("sweep", str(config), "--out", str(out), "--no-progress", "--no-plots",
+                env={"LUGRE_JAX_TEST_KILL_ON_MEMBER": "5"})  # fmt: skip
+    _, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr
+    table = pd.read_parquet(out / "results.parquet")
+    assert list(table["member"]) == list(range(24))
+    assert table.loc[5, "status"] == "solver_failed" and np.isnan(table.loc[5, "v_plateau"])
+    others = table.drop(index=5)
+    assert set(others["status"]) == {"ok"}
+    np.testing.assert_allclose(others["v_plateau"],
+                               reference_sweep.table["v_plateau"].drop(index=5), rtol=1e-7)
+    assert json.loads((out / "run.json").read_text())["executor"]["worker_deaths"] >= 3
 
 
 BAD_CONFIGS = {
@@ -281,10 +332,16 @@ BAD_CONFIGS = {
     "unknown table": (SMALL + "\n[solver]\nx = 1\n", "solver: unknown key"),
     "non-physical member": (SMALL.replace("low = 50.0", "low = -10.0"), "m must be positive"),
     "non-physical base": (SMALL + "\n[base]\nFc = 500.0\n", "Fc must not exceed Fs"),
-    "bad solver": (SMALL.replace('solver = "Kvaerno3"', 'solver = "Euler"'), "simulation.solver"),
+    "bad solver": (SMALL.replace("t1 = 1.0", 't1 = 1.0\nsolver = "Euler"'), "simulation.solver"),
+    "bad batching": (SMALL.replace("workers = 0", 'batching = "lanes"'), "execution.batching"),
     "missing n": (SMALL.replace("n = 24\n", ""), "sweep.n"),
     "missing table file": ('[sweep]\nmethod = "table"\nfile = "nope.csv"\n', "sweep.file"),
-}
+    "gate beyond the stroke": (SMALL.replace("t1 = 1.0", "t1 = 1.0\ngates = [[0.05, 0.5]]"),
+                               "simulation.gates: a gate at 0.5 m lies beyond the available "
+                               "stroke of member 0"),
+    "too many members": (SMALL.replace("n = 24", "n = 1000000000000"), "1,000,000,000,000 "
+                         "members: keeping track of them takes"),
+}  # fmt: skip
 
 
 @pytest.mark.parametrize("case", list(BAD_CONFIGS))
@@ -298,18 +355,39 @@ def test_bad_config_exits_2_and_writes_nothing(tmp_path, capsys, case):
     assert not out.exists()
 
 
+def test_out_naming_a_file_exits_2(tmp_path, capsys):
+    path = write(tmp_path, SMALL)
+    target = tmp_path / "a-file"
+    target.write_text("keep me")
+    assert cli.main(["sweep", str(path), "--out", str(target), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "is not a directory" in err
+    assert target.read_text() == "keep me"
+
+
+def test_partitioned_results_read_as_one_table(reference_sweep, small_config, tmp_path,
+                                               monkeypatch):  # fmt: skip
+    """A table too large for memory is written as a parquet dataset that pandas (and
+    pyarrow, Dask) read as one table: the same rows as the single file."""
+    from lugre_jax.sweep import size
+
+    monkeypatch.setattr(size, "SINGLE_FILE_SHARE", 0.0)
+    result = run_sweep(small_config, tmp_path / "out", executor=InProcess(), progress=False,
+                       plots=False)  # fmt: skip
+    assert result.table is None and not result.store.results_path.exists()
+    table = pd.read_parquet(result.store.dataset_dir).sort_values("member")
+    pd.testing.assert_frame_equal(table.reset_index(drop=True), reference_sweep.table,
+                                  check_dtype=False)  # fmt: skip
+
+
 def test_table_config_column_checks(tmp_path):
     (tmp_path / "points.csv").write_text("m,sigma_0\n80,1e6\n")
     path = write(tmp_path, '[sweep]\nmethod = "table"\nfile = "points.csv"\n')
     with pytest.raises(ConfigError, match="did you mean 'sigma0'"):
-        from lugre_jax.sweep import members
-
         members(load_config(path))
 
 
 def test_grid_members_are_the_product(tmp_path):
-    from lugre_jax.sweep import members
-
     text = "[sweep]\nmethod='grid'\n[params.m]\nvalues=[60.0, 80.0]\n[params.C]\n" \
            "low=0.3e-6\nhigh=0.4e-6\ncount=3\n"  # fmt: skip
     table = members(load_config(write(tmp_path, text)))
@@ -318,9 +396,21 @@ def test_grid_members_are_the_product(tmp_path):
     np.testing.assert_allclose(sorted(set(table["C"])), [0.3e-6, 0.35e-6, 0.4e-6])
 
 
-def test_shipped_configs_load():
-    from lugre_jax.sweep import members
+def test_members_are_generated_block_by_block_as_at_once(small_config):
+    """Bounded memory: the Sobol and random sequences continue from block to block, so a
+    block-wise sweep has the same members as one generated at once."""
+    from lugre_jax.sweep import sampling
 
+    for method in ("sobol", "random"):
+        config = load_config(small_config.path, {"sweep.method": method, "sweep.n": 1000})
+        whole = sampling.unit_samples(method, 1000, 3, config.seed)
+        parts = np.concatenate(list(sampling.unit_blocks(method, 1000, 3, config.seed, 77)))
+        np.testing.assert_array_equal(parts, whole)
+        blocks = pd.concat([pd.DataFrame(b) for b in sampling.blocks(config, block=100)])
+        assert list(blocks["member"]) == list(range(1000))
+
+
+def test_shipped_configs_load():
     root = Path(__file__).resolve().parents[1] / "sweeps"
     sweeps = [p for p in root.glob("*.toml") if "[design]" not in p.read_text()]
     sizes = {p.name: len(members(load_config(p))) for p in sweeps}

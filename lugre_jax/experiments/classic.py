@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from .. import plots
 from ..model.friction import FrictionParams, LuGre, stribeck
 from ..solver.linsolve import SmallInverse
 
@@ -466,12 +467,17 @@ def run(name: str, out_dir) -> dict:
         traj = stick_slip()
         _write_csv(csv, {k: traj[k] for k in (*_COLUMNS, "x_spring", "F_applied")})
         summary = stick_slip_summary(traj)
-        _plot_stick_slip(traj, summary, png)
+        plots.stick_slip(traj, summary, png, fs=float(STANDARD.Fs), fc=float(STANDARD.Fc),
+                         title=f"Stick-slip: unit mass, spring k = {STIFFNESS:g} N/m pulled at "
+                         f"{PULL_VELOCITY:g} m/s; period {summary['period_s']:.3f} s "
+                         "(vertical lines: slip onsets, v > vs)")  # fmt: skip
     elif name == "presliding":
         traj = presliding()
         _write_csv(csv, {k: traj[k] for k in (*_COLUMNS, "F_applied")})
         summary = presliding_summary(traj)
-        _plot_presliding(traj, summary, png)
+        sliding = "sliding" if summary["sliding"] else "no gross sliding (|v| < vs throughout)"
+        plots.presliding(traj, summary, png, title="Presliding: applied force ramped to "
+                         f"±{PRESLIDING_FRACTION:g}·Fs and held; {sliding}")  # fmt: skip
     elif name == "lag":
         loops = {w: lag_loop(w) for w in LAG_OMEGAS}
         stacked = {k: np.concatenate([loops[w][k] for w in LAG_OMEGAS]) for k in _COLUMNS}
@@ -479,7 +485,10 @@ def run(name: str, out_dir) -> dict:
         stacked["omega"] = np.concatenate([np.full(loops[w]["t"].shape, w) for w in LAG_OMEGAS])
         _write_csv(csv, stacked)
         summary = lag_summary(loops)
-        _plot_lag(loops, summary, png)
+        v = np.linspace(0.4e-3, 2.6e-3, 400)
+        steady = np.asarray(stribeck(v, STANDARD) + STANDARD.sigma2 * v)
+        plots.frictional_lag(loops, summary, v, steady, png, title="Frictional lag: "
+                             "v = 1e-3·(cos ωt + 1.5) m/s, one period each")  # fmt: skip
     else:
         runs = {r: breakaway_run(r) for r in BREAKAWAY_RATES}
         summary = breakaway_summary(runs)
@@ -490,140 +499,7 @@ def run(name: str, out_dir) -> dict:
             part["rate"] = np.full(part["t"].shape, r)
             parts.append(part)
         _write_csv(csv, {k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
-        _plot_breakaway(runs, summary, png)
+        plots.breakaway(runs, summary, png, title="Break-away: free unit mass under F = r·t; "
+                        "break-away force = the peak friction force before gross sliding")
     (out_dir / f"{name}.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
-
-
-# --- figures (matplotlib imported only when one is made) ------------------------------------
-
-
-def _figure(rows: int, cols: int, size: tuple[float, float]):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(rows, cols, figsize=size, squeeze=False)
-    return plt, fig, axes
-
-
-def _finish(plt, fig, axes, title: str, path: Path) -> None:
-    for ax in axes.flat:
-        ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _plot_stick_slip(traj, summary, path: Path) -> None:
-    plt, fig, axes = _figure(3, 1, (9, 8))
-    t = traj["t"]
-    ax = axes[0, 0]
-    ax.plot(t, traj["x_spring"], "--", lw=1, label="spring end, 0.1·t")
-    ax.plot(t, traj["x"], lw=1.2, label="mass x")
-    ax.set_ylabel("position [m]")
-    ax.legend(fontsize=8)
-    ax = axes[1, 0]
-    ax.plot(t, traj["v"], lw=1.2)
-    for onset in summary["slip_onsets_s"]:
-        ax.axvline(onset, color="k", lw=0.6, alpha=0.4)
-    ax.set_ylabel("velocity v [m/s]")
-    ax = axes[2, 0]
-    ax.plot(t, traj["F_applied"], lw=1, label="spring force k·(0.1·t − x)")
-    ax.plot(t, traj["F"], lw=1.2, label="friction force F")
-    ax.axhline(float(STANDARD.Fs), ls=":", color="k", lw=0.8, label="Fs, Fc")
-    ax.axhline(float(STANDARD.Fc), ls=":", color="k", lw=0.8)
-    ax.set_ylabel("force [N]")
-    ax.set_xlabel("time t [s]")
-    ax.legend(fontsize=8, loc="lower right")
-    title = (
-        f"Stick-slip: unit mass, spring k = {STIFFNESS:g} N/m pulled at "
-        f"{PULL_VELOCITY:g} m/s; period {summary['period_s']:.3f} s "
-        "(vertical lines: slip onsets, v > vs)"
-    )
-    _finish(plt, fig, axes, title, path)
-
-
-def _plot_presliding(traj, summary, path: Path) -> None:
-    plt, fig, axes = _figure(1, 2, (12, 4.8))
-    t, x_um = traj["t"], traj["x"] * 1e6
-    ax = axes[0, 0]
-    ax.plot(t, x_um, lw=1.2, color="C0")
-    ax.set_xlabel("time t [s]")
-    ax.set_ylabel("displacement x [µm]", color="C0")
-    twin = ax.twinx()
-    twin.plot(t, traj["F_applied"], lw=1, color="C1")
-    twin.set_ylabel("applied force [N]", color="C1")
-    ax.set_title("force profile and displacement")
-    ax = axes[0, 1]
-    ax.plot(traj["F_applied"], x_um, lw=1.2)
-    ax.plot(traj["F_applied"][0], x_um[0], "ko", ms=4, label="start")
-    ax.set_xlabel("applied force [N]")
-    ax.set_ylabel("displacement x [µm]")
-    ax.set_title(
-        f"hysteresis: max |x| = {summary['max_abs_x_m'] * 1e6:.1f} µm, "
-        f"max |v| = {summary['max_abs_v_m_s']:.1e} m/s"
-    )
-    ax.legend(fontsize=8)
-    title = (
-        f"Presliding: applied force ramped to ±{PRESLIDING_FRACTION:g}·Fs and held; "
-        f"{'sliding' if summary['sliding'] else 'no gross sliding (|v| < vs throughout)'}"
-    )
-    _finish(plt, fig, axes, title, path)
-
-
-def _plot_lag(loops, summary, path: Path) -> None:
-    plt, fig, axes = _figure(1, 1, (8, 5.5))
-    ax = axes[0, 0]
-    v_all = np.linspace(0.4e-3, 2.6e-3, 400)
-    steady = np.asarray(stribeck(v_all, STANDARD) + STANDARD.sigma2 * v_all)
-    ax.plot(v_all * 1e3, steady, "k--", lw=1, label="steady state g(v) + σ2·v")
-    for omega, width in zip(summary["omegas_rad_s"], summary["max_force_gap_N"], strict=True):
-        loop = loops[omega]
-        ax.plot(
-            loop["v_prescribed"] * 1e3,
-            loop["F"],
-            lw=1.3,
-            label=f"ω = {omega:g} rad/s (max gap {width:.3f} N)",
-        )
-    ax.set_xlabel("velocity v [mm/s]")
-    ax.set_ylabel("friction force F [N]")
-    ax.legend(fontsize=8)
-    _finish(plt, fig, axes, "Frictional lag: v = 1e-3·(cos ωt + 1.5) m/s, one period each", path)
-
-
-def _plot_breakaway(runs, summary, path: Path) -> None:
-    plt, fig, axes = _figure(1, 2, (12, 4.8))
-    ax = axes[0, 0]
-    rates = summary["rates_N_s"]
-    for r in rates[:: max(1, len(rates) // 5)]:
-        traj = runs[r]
-        ax.plot(traj["F_applied"], traj["F"], lw=1.1, label=f"r = {r:.3g} N/s")
-    ax.set_xlabel("applied force r·t [N]")
-    ax.set_ylabel("friction force F [N]")
-    ax.set_title("friction force while the applied force rises")
-    ax.legend(fontsize=8)
-    ax = axes[0, 1]
-    ax.semilogx(rates, summary["breakaway_force_N"], "o-", label="break-away force (peak F)")
-    ax.semilogx(
-        rates,
-        summary["applied_force_at_breakaway_N"],
-        "s--",
-        ms=4,
-        label="applied force at that instant",
-    )
-    ax.axhline(summary["Fs_N"], ls=":", color="k", lw=0.8)
-    ax.axhline(summary["Fc_N"], ls=":", color="k", lw=0.8)
-    ax.annotate("Fs", (rates[0], summary["Fs_N"]), va="bottom", fontsize=8)
-    ax.annotate("Fc", (rates[0], summary["Fc_N"]), va="bottom", fontsize=8)
-    ax.set_xlabel("rate of the applied force r [N/s]")
-    ax.set_ylabel("force [N]")
-    ax.set_title("break-away force against the force rate")
-    ax.legend(fontsize=8)
-    title = (
-        "Break-away: free unit mass under F = r·t; break-away force = the peak friction "
-        "force before gross sliding"
-    )
-    _finish(plt, fig, axes, title, path)

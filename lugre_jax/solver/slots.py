@@ -275,6 +275,7 @@ def build(layout: Layout):
     levels = 2 * structure.n_gates
     width, lanes, max_steps = layout.width, layout.lanes, structure.max_steps
     wanted = () if layout.sensitivity is None else layout.sensitivity[0]
+    forward = layout.sensitivity is not None
     track_tangents = any(m in _NEED_TRACKS or m.startswith(("t_gate", "v_gate")) for m in wanted)
     history_tangents = any(m in _NEED_HISTORY for m in wanted)
 
@@ -294,7 +295,8 @@ def build(layout: Layout):
         Arguments and results are tuples of scalars (rows of the slots' state under
         `vmap`), not stacked vectors: batched, those would be (W, n) arrays to transpose.
         """
-        solver, controller = make_solver(structure, numbers), make_controller(numbers)
+        solver = make_solver(structure, numbers, forward=forward)
+        controller = make_controller(numbers)
         y1, y_error, dense, state1, _ = solver.step(vector_field, t_prev, t_next, y, p,
                                                     solver_state.unpack(state), False)  # fmt: skip
         y_error = jax.tree.map(lambda e: jnp.where(jnp.isnan(e), jnp.inf, e), y_error)
@@ -634,7 +636,19 @@ def solver(layout: Layout):
 
         def trace():  # only where the loop is not exported already
             run = build(layout)
-            return run if layout.sensitivity is None else with_tangents(run, layout)
+            if layout.sensitivity is None:
+                return run
+            from .solve import LINEAR_SOLVERS, stage_tangents_by
+
+            fn = with_tangents(run, layout)
+            # diffrax's implicit stages: tangents by the Newton iterations' own solver.
+            linear = LINEAR_SOLVERS[layout.structure.linear_solver]()
+
+            def traced(*args):
+                with stage_tangents_by(linear):
+                    return fn(*args)
+
+            return traced
 
         _solvers[layout] = exported("slots", trace, example, layout)
     return _solvers[layout]

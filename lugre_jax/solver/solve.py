@@ -11,7 +11,7 @@ import threading
 from typing import NamedTuple
 
 import diffrax
-import diffrax._solver.runge_kutta as _runge_kutta  # private: `_stage_tangents_by`; pinned
+import diffrax._solver.runge_kutta as _runge_kutta  # private: `stage_tangents_by`; pinned
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -59,16 +59,21 @@ def _stack_state(t, y, args):
     return jnp.stack(y)
 
 
-def make_solver(structure: Structure, numbers: Numbers):
+def make_solver(structure: Structure, numbers: Numbers, *, forward: bool = False):
     """The structure's diffrax solver, its chord iteration's tolerances those of the
-    step-size controller and its κ `numbers.kappa` (see `settings.DEFAULT_KAPPA`)."""
+    step-size controller and its κ `numbers.kappa` (see `settings.DEFAULT_KAPPA`).
+
+    `forward`: to be differentiated in forward mode outside `diffeqsolve` (which sets
+    this itself): diffrax's Runge-Kutta stages then loop with `lax` rather than with
+    checkpoints, which only reverse mode can go through."""
     root_finder = diffrax.VeryChord(
         rtol=numbers.rtol,
         atol=numbers.atol,
         kappa=numbers.kappa,
         linear_solver=LINEAR_SOLVERS[structure.linear_solver](),
     )
-    return SOLVERS[structure.solver](root_finder=root_finder)
+    kind = {"scan_kind": "lax"} if forward and structure.solver != "FusedKvaerno3" else {}
+    return SOLVERS[structure.solver](root_finder=root_finder, **kind)
 
 
 def make_controller(numbers: Numbers):
@@ -104,7 +109,7 @@ _STAGE_ADJOINT_LOCK = threading.RLock()
 
 
 @contextlib.contextmanager
-def _stage_tangents_by(linear_solver):
+def stage_tangents_by(linear_solver):
     """While a solve is traced, solve the tangents of its implicit stages by `linear_solver`.
 
     Each implicit stage of diffrax's Runge-Kutta solvers is an `optx.root_find`, which
@@ -156,7 +161,7 @@ def solve(params: Params, structure: Structure, numbers: Numbers) -> RawSolution
         if structure.adjoint == "forward"
         else diffrax.RecursiveCheckpointAdjoint()
     )
-    with _stage_tangents_by(LINEAR_SOLVERS[structure.linear_solver]()):
+    with stage_tangents_by(LINEAR_SOLVERS[structure.linear_solver]()):
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(lambda t, y, args: cylinder.scaled_rates(t, y, args[0], model)),
             make_solver(structure, numbers),

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model.names import ALL_NAMES, DEFAULTS, FRICTION_MODELS, physical_problems, suggest
+from ..solver.columns import NOT_DIFFERENTIABLE, metric_names
 from ..solver.settings import SOLVER_NAMES, SolverSettings
 
 METHODS = ("grid", "random", "lhs", "sobol", "table")
@@ -279,10 +280,8 @@ def _execution(path, table: dict) -> Execution:
 
 
 def _sensitivity(path, table: dict, settings: SolverSettings, method: str, varied, table_file):
-    from ..solver.metrics import metric_names
-
     check_keys(path, "sensitivity.", table, _SENSITIVITY_KEYS)
-    allowed = tuple(m for m in metric_names(settings) if m not in ("settled", "t_end"))
+    allowed = tuple(m for m in metric_names(settings) if m not in NOT_DIFFERENTIABLE)
     metrics = table.get("metrics", ["v_plateau"])
     if not isinstance(metrics, list) or not metrics:
         raise ConfigError(path, "sensitivity.metrics", "must be a non-empty list of metric names")

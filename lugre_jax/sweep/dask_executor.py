@@ -36,7 +36,8 @@ class ChunkLostError(RuntimeError):
 
 
 class _Runtime(WorkerPlugin):
-    """Worker set-up before its first task: float64 and the compilation cache (`configure`).
+    """Worker set-up before its first task: float64, the compilation cache (`configure`),
+    and the cluster's shared exports (`compiled.share_exports`).
 
     Runs when a worker joins (a replacement for a dead one included), before it is given
     tasks, so float64 is on before the worker creates any JAX array. Registering it again
@@ -52,9 +53,58 @@ class _Runtime(WorkerPlugin):
             # Our own workers share the terminal: Ctrl-C goes to the parent, which cancels
             # the futures and closes the cluster, instead of killing workers mid-chunk.
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+        from .. import compiled
         from ..runtime import configure
 
         configure(self.cache_dir)
+        compiled.share_exports(_SchedulerExports())
+
+
+class _SchedulerExports:
+    """Exports shared through the scheduler: one worker of the cluster traces a solve
+    (under a cluster-wide lock), the others fetch it (`compiled.SharedExports`)."""
+
+    def lock(self, name: str):
+        from distributed import Lock
+
+        return Lock(f"lugre-jax-export-{name}")
+
+    def get(self, name: str) -> bytes | None:
+        from distributed import get_client
+
+        return get_client().get_metadata(["lugre-jax-exports", name], default=None)
+
+    def put(self, name: str, data: bytes) -> None:
+        from distributed import get_client
+
+        get_client().set_metadata(["lugre-jax-exports", name], data)
+
+
+def worker_report(dask_worker=None) -> dict[str, Any]:
+    """What a Dask worker's set-up lacks (one line each), and where its compiled solves
+    came from (`compiled.origins`): run on every worker by `DaskExecutor`."""
+    import os
+    import sys
+
+    from ..runtime import SOLVER_XLA_FLAGS
+
+    problems = []
+    config = sys.modules.get("equinox._config")
+    checks = getattr(config, "EQX_ON_ERROR", None) or os.environ.get("EQX_ON_ERROR", "raise")
+    if checks != "nan":
+        problems.append(f"EQX_ON_ERROR is {checks!r}, not 'nan': a member's failure raises "
+                        "instead of becoming its status, and solves are traced by every worker")
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    if not all(flag in flags for flag in SOLVER_XLA_FLAGS.split()):
+        problems.append(f"XLA_FLAGS lacks {SOLVER_XLA_FLAGS}: XLA's thread pools contend "
+                        "with the other workers' for the cores")
+    threads = getattr(getattr(dask_worker, "state", None), "nthreads", 1)
+    if threads > 1:
+        problems.append(f"{threads} threads: two segments share one process and its cores; "
+                        "start workers with --nthreads 1")
+    from .. import compiled
+
+    return {"problems": problems, "solves": dict(compiled.origins)}
 
 
 def parse_scheduler(scheduler: str) -> tuple[str, str | int]:
@@ -177,6 +227,10 @@ class DaskExecutor:
             self.client.register_plugin(
                 _Runtime(cache_dir, ignore_sigint=self.cluster is not None), name=_PLUGIN_NAME
             )
+            # Workers set up wrongly, named: `problems` (CLI: one warning line each).
+            self.problems = {worker: report["problems"]
+                             for worker, report in self.client.run(worker_report).items()
+                             if report["problems"]}  # fmt: skip
         except Exception:
             self._shut_down()
             raise
@@ -287,6 +341,7 @@ class DaskExecutor:
         info = self.client.scheduler_info(n_workers=-1)
         workers = info["workers"]
         dashboard = "dashboard" in info.get("services", {})
+        reports = self.client.run(worker_report)
         return {
             "kind": "dask",
             "scheduler": self.address,
@@ -295,6 +350,11 @@ class DaskExecutor:
             "threads": sum(w["nthreads"] for w in workers.values()),
             "dashboard": self.client.dashboard_link if dashboard else None,
             "xla_flags": self.xla_flags,
+            # Per worker: what its set-up lacks, and how it got each compiled solve
+            # ("traced": the one worker that traced it; "shared": fetched from the
+            # scheduler; "file": this machine's cache).
+            "worker_problems": {w: r["problems"] for w, r in reports.items() if r["problems"]},
+            "solves": {w: r["solves"] for w, r in reports.items()},
         }
 
     def close(self) -> None:

@@ -240,9 +240,9 @@ def run_sweep(
             plot_started = time.perf_counter()
             from .. import plots as plots_mod
 
-            plots_mod.sweep_figures(table, sampling.varied_names(config), store.plots_dir,
-                                    log_names=_log_names(config),
-                                    sensitivity=config.sensitivity)  # fmt: skip
+            plots_mod.sweep_figure(table, sampling.varied_names(config),
+                                   store.plots_dir / "sweep.png", log_names=_log_names(config),
+                                   sensitivity=config.sensitivity)  # fmt: skip
             plot_seconds = time.perf_counter() - plot_started
         run["seconds"] = {
             "setup": setup_seconds, "solve": solve_seconds, "assemble": assemble_seconds,

@@ -20,6 +20,7 @@ import numpy as np
 from .session import Rows, Session, SessionSpec, failed_rows
 
 FAILURES_BEFORE_ISOLATION = 2
+MAX_ERRORS_IN_A_ROW = 3  # a solve that fails whatever it is given is not the members' fault
 
 
 @dataclasses.dataclass
@@ -101,6 +102,7 @@ class InProcess:
         ledger, pending, alone = Ledger(), collections.deque(), collections.deque()
         source = iter(segments)
         session = self._session(spec)
+        errors = 0
         while True:
             segment = pending.popleft() if pending else next(source, None)
             try:
@@ -109,12 +111,17 @@ class InProcess:
                 else:
                     ledger.give("here", segment)
                     rows = session.solve(segment.member, segment.values)
-            except Exception:  # noqa: BLE001 - the members' failure, not the sweep's
+            except Exception as exc:
+                errors += 1
+                if errors >= MAX_ERRORS_IN_A_ROW:
+                    raise RuntimeError(f"the solve failed {errors} times in a row, last: "
+                                       f"{type(exc).__name__}: {exc}") from exc  # fmt: skip
                 again, lone = ledger.fail("here")
                 pending.extend(s for s in (again,) if s is not None)
                 alone.extend(s for s in (lone,) if s is not None)
                 session = self._session(spec, fresh=True)
                 continue
+            errors = 0
             ledger.returned("here", rows)
             yield rows
             if segment is None and not pending:
@@ -136,9 +143,7 @@ class InProcess:
 
 def failed(spec: SessionSpec, segment: Segment) -> Rows:
     """Rows of members that could not be solved (status `solver_failed`), with values."""
-    rows = failed_rows(spec, segment.member)
-    rows.values = dict(segment.values)
-    return rows
+    return failed_rows(spec, segment.member).take_values(segment)
 
 
 def solve_alone(session: Session, spec: SessionSpec, segment: Segment) -> Rows:
@@ -148,8 +153,7 @@ def solve_alone(session: Session, spec: SessionSpec, segment: Segment) -> Rows:
                                  session.finish()])  # fmt: skip
     except Exception:  # noqa: BLE001 - failed alone: this member's own status
         return failed(spec, segment)
-    rows.values = dict(segment.values)
-    return rows
+    return rows.take_values(segment)
 
 
 def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | None = None):

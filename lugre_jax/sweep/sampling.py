@@ -53,10 +53,11 @@ def _sobol_block(sampler, n: int) -> np.ndarray:
 
 def unit_samples(method: str, n: int, d: int, seed: int) -> np.ndarray:
     """n points in [0, 1)^d for the random, lhs and sobol designs (all at once)."""
-    return np.concatenate([np.zeros((0, d)), *_unit_blocks(method, n, d, seed, BLOCK)])
+    return np.concatenate([np.zeros((0, d)), *unit_blocks(method, n, d, seed, BLOCK)])
 
 
-def _unit_blocks(method: str, n: int, d: int, seed: int, block: int) -> Iterator[np.ndarray]:
+def unit_blocks(method: str, n: int, d: int, seed: int, block: int) -> Iterator[np.ndarray]:
+    """The points of `unit_samples`, `block` at a time (an lhs design: all at once)."""
     if method == "lhs":
         from scipy.stats import qmc
 
@@ -165,7 +166,7 @@ def _value_blocks(config: SweepConfig, block: int) -> Iterator[dict[str, np.ndar
     if config.sensitivity is not None and config.sensitivity.global_method == "sobol":
         units = [saltelli_unit_samples(config)]
     else:
-        units = _unit_blocks(config.method, config.n, len(specs), config.seed, block)
+        units = unit_blocks(config.method, config.n, len(specs), config.seed, block)
     for u in units:
         for start in range(0, len(u), block):
             part = u[start : start + block]
@@ -173,18 +174,32 @@ def _value_blocks(config: SweepConfig, block: int) -> Iterator[dict[str, np.ndar
 
 
 def check(config: SweepConfig, block: int = BLOCK) -> None:
-    """Generate every member once and refuse a non-physical one (naming it) before any
-    work; in bounded memory, like the sweep itself."""
-    base = config.base_params()
+    """Generate every member once and refuse, naming the first such member, one that is
+    non-physical, or whose available stroke ends before a gate (its gate times would be
+    NaN); before any work, in bounded memory like the sweep itself."""
+    base = config.base_values()
+    settings = config.simulation
+    lowest_gate = max((lower for _, lower in settings.gates), default=None)
     for values in blocks(config, block):
-        columns = {name: values[name] if name in values else getattr(base, name)
-                   for name in ALL_NAMES}  # fmt: skip
+        columns = {name: values[name] if name in values else base[name] for name in ALL_NAMES}
         problems = physical_problems(columns)
+        first = int(values["member"][0])
         if problems:
             key = "sweep.file" if config.method == "table" else "params"
-            first = int(values["member"][0])
             raise ConfigError(config.path, key,
                               f"non-physical member: {_shift(problems[0], first)}")  # fmt: skip
+        if lowest_gate is None:
+            continue
+        reach = settings.stop_fraction * np.asarray(columns["V0"]) / np.asarray(columns["A2"])
+        reach = np.broadcast_to(reach, values["member"].shape)
+        if (reach <= lowest_gate).any():
+            i = int(np.flatnonzero(reach <= lowest_gate)[0])
+            raise ConfigError(
+                config.path, "simulation.gates",
+                f"a gate at {lowest_gate:g} m lies beyond the available stroke of member "
+                f"{first + i} (stop_fraction·V0/A2 = {reach[i]:.4g} m): its gate times would "
+                "be NaN; move the gates up, or raise stop_fraction",
+            )  # fmt: skip
 
 
 def _shift(problem: str, first: int) -> str:

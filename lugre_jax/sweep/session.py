@@ -15,6 +15,7 @@ the member ids, so any executor (in this process, worker processes, Dask) can ca
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 
 import numpy as np
@@ -61,6 +62,13 @@ class Rows:
 
     def __len__(self) -> int:
         return len(self.columns["member"])
+
+    def take_values(self, segment) -> Rows:
+        """Fill in `values` from `segment` (whose members these rows are, in any order)."""
+        where = {m: i for i, m in enumerate(segment.member.tolist())}
+        index = np.asarray([where[m] for m in self.columns["member"].tolist()], dtype=np.int64)
+        self.values = {k: np.asarray(v)[index] for k, v in segment.values.items()}
+        return self
 
     @staticmethod
     def concatenate(parts: list[Rows]) -> Rows:
@@ -202,19 +210,41 @@ class Session:
         return Rows.concatenate(parts)
 
 
-_sessions: dict[SessionSpec, Session] = {}
+# Fault injection for tests: "ID" kills (SIGKILL, as the OOM killer would) every process
+# about to solve member ID; "ID:FILE" only the first, which creates FILE.
+KILL_ON_MEMBER = "LUGRE_JAX_TEST_KILL_ON_MEMBER"
+
+
+def doom(member: np.ndarray) -> None:
+    """The fault injection of `KILL_ON_MEMBER`, for the members about to be solved."""
+    import os
+    import signal
+
+    doomed, _, marker = os.environ.get(KILL_ON_MEMBER, "-1").partition(":")
+    if int(doomed) not in member:
+        return
+    if marker:
+        try:
+            os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
+        except FileExistsError:
+            return
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+_local = threading.local()  # a worker's threads each need slots of their own
 
 
 def solve_segment(spec: SessionSpec, segment) -> Rows:
-    """A whole segment in this process's session for `spec`, run to its end: the unit of
+    """A whole segment in this thread's session for `spec`, run to its end: the unit of
     work on a Dask cluster (stateless tasks). The session, and its compiled solve, stays
-    with the process for the next task."""
-    session = _sessions.get(spec) or _sessions.setdefault(spec, Session(spec))
+    with the thread for the next task."""
+    doom(segment.member)
+    sessions = _local.__dict__.setdefault("sessions", {})
+    session = sessions.get(spec) or sessions.setdefault(spec, Session(spec))
     try:
         rows = Rows.concatenate([session.solve(segment.member, segment.values),
                                  session.finish()])  # fmt: skip
     except Exception:
-        _sessions.pop(spec, None)  # its slots may hold anything now
+        sessions.pop(spec, None)  # its slots may hold anything now
         raise
-    rows.values = dict(segment.values)
-    return rows
+    return rows.take_values(segment)

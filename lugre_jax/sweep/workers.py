@@ -28,13 +28,14 @@ from typing import Any
 import numpy as np
 
 from ..runtime import worker_environment
-from .executors import Ledger, Segment, failed
+from .executors import MAX_ERRORS_IN_A_ROW, Ledger, Segment, failed
 from .session import Rows, SessionSpec
 
 # A worker is given its next segment while it still solves the current one, so it never
 # waits for this process; more would let one worker hoard the end of the queue.
 AHEAD = 1
 MAX_RESPAWNS = 8  # per run: a machine that keeps killing workers is not worth fighting
+
 
 
 def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) -> None:
@@ -45,8 +46,9 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
     ("stop",) ends it.
     """
     # Ctrl-C goes to the coordinator, which stops the workers: a worker must not die
-    # half-way through a reply.
+    # half-way through a reply. And a worker dies with its coordinator, whatever kills it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
             os.sched_setaffinity(0, {cpu})
@@ -54,7 +56,7 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
             pass
     from ..runtime import configure
     from .executors import solve_alone
-    from .session import Session
+    from .session import Session, doom
 
     configure(cache_dir)
     sessions: dict[SessionSpec, Session] = {}
@@ -70,12 +72,14 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
             elif kind == "fresh":  # after a failure: start the slots empty
                 session = sessions[spec] = Session(spec)
                 connection.send(("ready", index))
-            elif kind == "solve":
+            elif kind in ("solve", "alone"):
                 _, ident, segment = request
-                connection.send(("rows", ident, session.solve(segment.member, segment.values)))
-            elif kind == "alone":
-                _, ident, segment = request
-                connection.send(("rows", ident, solve_alone(Session(spec), spec, segment)))
+                doom(segment.member)
+                if kind == "solve":
+                    rows = session.solve(segment.member, segment.values)
+                else:
+                    rows = solve_alone(Session(spec), spec, segment)
+                connection.send(("rows", ident, rows))
             elif kind == "finish":
                 connection.send(("finished", session.finish()))
             elif kind == "stop":
@@ -83,6 +87,16 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
         except Exception as exc:  # noqa: BLE001 - reported; the coordinator decides
             connection.send(("error", request[1] if len(request) > 1 else None,
                              f"{type(exc).__name__}: {exc}"))  # fmt: skip
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this process when its parent dies (prctl PR_SET_PDEATHSIG)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # elsewhere: the closed socket ends it at its next request
 
 
 class _Worker:
@@ -93,6 +107,15 @@ class _Worker:
         self.ready = False
         self.in_flight = 0  # segments sent, not yet answered
         self.finishing = False
+        self.errors = 0  # in a row
+
+    def send(self, message) -> None:
+        """Send, unless the worker has died: its closed socket is seen by the next `wait`
+        (and its members given back then)."""
+        try:
+            self.connection.send(message)
+        except OSError:  # BrokenPipeError, ConnectionResetError: it died meanwhile
+            pass
         self.started = time.perf_counter()
 
 
@@ -144,7 +167,7 @@ class WorkerPool:
         for worker in self.workers.values():
             worker.ready = worker.finishing = False
             worker.in_flight = 0
-            worker.connection.send(("session", spec))
+            worker.send(("session", spec))
         finished: set[int] = set()
         isolating: int | None = None
 
@@ -154,10 +177,10 @@ class WorkerPool:
                 if segment is None:
                     if worker.in_flight == 0:
                         worker.finishing = True
-                        worker.connection.send(("finish",))
+                        worker.send(("finish",))
                     return
                 ledger.give(worker.index, segment)
-                worker.connection.send(("solve", None, segment))
+                worker.send(("solve", None, segment))
                 worker.in_flight += 1
 
         while len(finished) < len(self.workers) or alone or isolating is not None:
@@ -169,7 +192,7 @@ class WorkerPool:
                 if len(segment) > 1:
                     alone.appendleft(segment.take(np.arange(len(segment)) > 0))
                 ledger.give(worker.index, member)
-                worker.connection.send(("alone", None, member))
+                worker.send(("alone", None, member))
                 worker.in_flight += 1
                 isolating = worker.index
                 continue
@@ -190,7 +213,7 @@ class WorkerPool:
                         alone.extend(s for s in (lone,) if s is not None)
                     finished.discard(worker.index)
                     replacement = self._replace(worker)
-                    replacement.connection.send(("session", spec))
+                    replacement.send(("session", spec))
                     continue
                 kind = message[0]
                 if kind == "ready":
@@ -198,6 +221,7 @@ class WorkerPool:
                     self.ready_seconds.append(time.perf_counter() - worker.started)
                     feed(worker)
                 elif kind == "rows":
+                    worker.errors = 0
                     worker.in_flight -= 1
                     rows = message[2]
                     ledger.returned(worker.index, rows)
@@ -206,6 +230,7 @@ class WorkerPool:
                     yield rows
                     feed(worker)
                 elif kind == "finished":
+                    worker.errors = 0
                     rows = message[1]
                     ledger.returned(worker.index, rows)
                     yield rows
@@ -217,6 +242,12 @@ class WorkerPool:
                     else:
                         finished.add(worker.index)
                 elif kind == "error":
+                    worker.errors += 1
+                    if worker.errors >= MAX_ERRORS_IN_A_ROW:
+                        raise RuntimeError(
+                            f"worker {worker.index} failed {worker.errors} times in a row, "
+                            f"last: {message[2]}; the finished members are saved"
+                        )
                     # The worker's slots are suspect: start them empty, solve its members again.
                     worker.in_flight = 0
                     worker.finishing = False
@@ -229,7 +260,7 @@ class WorkerPool:
                         alone.extend(s for s in (lone,) if s is not None)
                     finished.discard(worker.index)
                     worker.ready = False
-                    worker.connection.send(("fresh",))
+                    worker.send(("fresh",))
             # Members given back by a failure go to whoever is free.
             for worker in self.workers.values():
                 if worker.index in finished and pending:
@@ -257,7 +288,7 @@ class WorkerPool:
         self._closed = True
         for worker in self.workers.values():
             try:
-                worker.connection.send(("stop",))
+                worker.send(("stop",))
             except (OSError, BrokenPipeError):
                 pass
         for worker in self.workers.values():
