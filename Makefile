@@ -16,12 +16,14 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[test,bench]"
 	touch $(STAMP)
 
-# The default sweep (4096 members). A rerun continues an interrupted one (--resume), or just
+# The main job: 4096 members with d v_plateau / d(m, C, E, sigma0) each, then its report
+# (DIR/report/report.md). A rerun continues an interrupted sweep (--resume), or just
 # re-assembles the table of a finished one.
 SWEEP_OUT := results/four_params
 run: setup
 	$(BIN)/lugre-jax sweep sweeps/four_params.toml --out $(SWEEP_OUT) \
 		$(if $(wildcard $(SWEEP_OUT)/manifest.json),--resume,)
+	$(BIN)/lugre-jax report $(SWEEP_OUT)
 
 reproduce: setup
 	$(BIN)/lugre-jax reproduce --out results/paper

@@ -172,7 +172,7 @@ def cmd_bench(args) -> int:
         raise UsageError("bench needs the CVODES peer: pip install -e '.[bench]'") from None
     sections = tuple(args.only) if args.only else None
     result = bench.run_bench(args.out, quick=args.quick, readme=args.readme, sections=sections)
-    print(f"wrote {args.out}/bench.json, bench.md and plots ({len(result['rows'])} solver rows)")
+    print(f"wrote {args.out}/bench.json, bench.md and plots ({', '.join(result['sections'])})")
     return 0
 
 
@@ -278,6 +278,9 @@ _SOLVERS = ("FusedKvaerno3", "Kvaerno3", "Kvaerno4", "Kvaerno5")  # settings.SOL
 _FRICTIONS = ("lugre", "coulomb", "stribeck", "dahl")  # names.FRICTION_MODELS
 
 
+_BENCH_SECTIONS = ("endtoend", "startup", "solvers")  # bench.SECTIONS, without importing it
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="lugre-jax", description=__doc__.split("\n\n")[0],
                      formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -354,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--out", default="results/bench", metavar="DIR")
     be.add_argument("--readme", metavar="FILE", help="regenerate FILE's bench table "
                     "(between <!-- bench:begin --> and <!-- bench:end -->)")  # fmt: skip
-    be.add_argument("--only", action="append", metavar="SECTION",
+    be.add_argument("--only", action="append", choices=_BENCH_SECTIONS,
                     help="run only this section (repeatable)")
     be.add_argument("--render", action="store_true",
                     help="no run: rewrite bench.md, plots (and --readme) from DIR/bench.json")

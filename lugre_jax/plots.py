@@ -181,16 +181,21 @@ def work_precision(rows, path: str | Path) -> Path:
                     "work-precision (same members, one run)")  # fmt: skip
 
 
-def throughput(rows, path: str | Path) -> Path:
-    """End-to-end members/s against the number of members: the engine and CVODES."""
+def end_to_end(endtoend: dict, path: str | Path) -> Path:
+    """Whole-process seconds against the number of members: the project and CVODES on 2
+    processes, plain sweeps and sensitivity sweeps."""
     fig, ax = plt.subplots(figsize=(7.5, 5))
-    n = [r["members"] for r in rows]
-    ax.plot(n, [r["engine"]["members_per_s"] for r in rows], "o-",
-            label="lugre-jax sweep, 2 workers (start-up included)")  # fmt: skip
-    ax.plot(n, [r["cvodes_2_processes"]["members_per_s"] for r in rows], "s-",
-            label="CVODES rtol 1e-7, 2 processes (start-up included)")  # fmt: skip
-    return _log_log(fig, ax, path, "members", "members/s",
-                    "throughput against the number of members (same members, one run)")  # fmt: skip
+    for kind, marker in (("plain", "o"), ("sensitivity", "s")):
+        rows = endtoend.get(kind) or []
+        if not rows:
+            continue
+        n = [r["members"] for r in rows]
+        ax.plot(n, [r["lugre_jax"]["seconds"] for r in rows], marker + "-", color="tab:blue",
+                label=f"lugre-jax sweep, {kind}")  # fmt: skip
+        ax.plot(n, [r["cvodes_2_processes"]["seconds"] for r in rows], marker + "--",
+                color="tab:red", label=f"CVODES, 2 processes, {kind}")  # fmt: skip
+    return _log_log(fig, ax, path, "members", "seconds, whole process (start to exit)",
+                    "end to end, same members, one run")  # fmt: skip
 
 
 def _log_log(fig, ax, path, xlabel: str, ylabel: str, title: str) -> Path:

@@ -1,33 +1,48 @@
-"""`lugre-jax bench --quick`: a smoke test that every peer runs; no timing is asserted."""
+"""`lugre-jax bench --quick`: a smoke test that every peer runs and the report is written
+from what ran; no timing is asserted."""
 
 import json
 import math
 
-from lugre_jax import cli
+from lugre_jax import bench, cli
 
 
-def test_bench_quick_runs_every_peer(tmp_path, capsys):
-    assert cli.main(["bench", "--quick", "--out", str(tmp_path)]) == 0
+def test_bench_sections_match_the_cli():
+    parser = cli.build_parser()
+    (action,) = [a for a in parser._subparsers._group_actions[0].choices["bench"]._actions
+                 if a.dest == "only"]  # fmt: skip
+    assert tuple(action.choices) == bench.SECTIONS
+
+
+def test_bench_quick_runs_every_peer(tmp_path):
+    argv = ["bench", "--quick", "--only", "endtoend", "--only", "solvers", "--out", str(tmp_path)]
+    assert cli.main(argv) == 0
     result = json.loads((tmp_path / "bench.json").read_text())
-    groups = {row["group"] for row in result["rows"]}
-    assert {"FusedKvaerno3", "ordering off", "naive", "loop", "scipy Radau", "scipy BDF",
-            "scipy LSODA", "CVODES serial"} <= groups  # fmt: skip
-    (default,) = [row for row in result["rows"] if row.get("default")]  # the sweep defaults
-    assert default["name"] == "lugre-jax engine FusedKvaerno3 rtol=1e-06"
-    assert result["sensitivity"] is None  # the full run only
-    steal = result["cpu_steal_fraction"]  # Linux: measured; elsewhere None
-    assert steal is None or 0 <= steal <= 1
-    side = result["side_by_side"]  # one round of the engine against serial CVODES
-    assert side["rounds"] == 1 and len(side["seconds"]["engine"]) == 1
-    (peer,) = side["speedup"]
-    assert peer.startswith("CVODES rtol=") and peer.endswith("serial")
-    assert side["speedup_median"][peer] > 0
-    for row in result["rows"]:
+    solvers = result["solvers"]
+    groups = {row["group"] for row in solvers["rows"]}
+    assert {"slots", "chunks", "scipy Radau", "scipy BDF", "scipy LSODA",
+            "CVODES serial"} <= groups  # fmt: skip
+    (default,) = [row for row in solvers["rows"] if row.get("default")]  # the sweep defaults
+    assert default["group"] == "slots" and "rtol=1e-06" in default["name"]
+    assert 1.0 <= default["lockstep"]  # slot-steps can never be fewer than the members' own
+    for row in solvers["rows"]:
         assert math.isfinite(row["err_vs_reference_max"]), row["name"]
         assert row["members_per_s"] > 0
         # Every solver at rtol ≤ 1e-6 agrees with the tight reference to well under 1e-3.
         assert row["err_vs_reference_max"] < 1e-3, row["name"]
-    assert (tmp_path / "work_precision.png").exists() and (tmp_path / "bench.md").exists()
+    side = solvers["side_by_side"]  # one round of the slot loop against its peers
+    assert side["rounds"] == 1 and len(side["seconds"]["engine"]) == 1
+    assert any(name.startswith("CVODES rtol=") for name in side["speedup"])
+
+    # End to end: the CLI against the peer script, same members, and their tables agree.
+    endtoend = result["endtoend"]
+    for kind in ("plain", "sensitivity"):
+        (row,) = endtoend[kind]
+        assert row["ratio"] > 0 and row["lugre_jax"]["seconds"] > row["lugre_jax"]["solve_s"]
+        assert row["agreement"]["v_plateau_max_rel"] < 1e-4
+    assert endtoend["sensitivity"][0]["agreement"]["elasticity_max_abs_diff"] < 1e-3
+    assert (tmp_path / "work_precision.png").exists() and (tmp_path / "end_to_end.png").exists()
+    assert "| d v_plateau / d(m, C, E, σ0) |" in (tmp_path / "bench.md").read_text()
 
     # `--render --readme` regenerates the README block from bench.json, and only that block.
     readme = tmp_path / "README.md"
@@ -37,6 +52,6 @@ def test_bench_quick_runs_every_peer(tmp_path, capsys):
     text = readme.read_text()
     assert text.startswith("intro\n<!-- bench:begin -->\nMachine: ")
     assert text.endswith("<!-- bench:end -->\noutro\n") and "stale" not in text
-    assert result["rows"][0]["name"] in text and "**Side by side** (1 alternating" in text
+    assert "**End to end**" in text and f"| plain | {row['members']:,} |" in text
     readme.write_text("no markers\n")
     assert cli.main(argv) == 2

@@ -8,8 +8,8 @@ import pytest
 import lugre_jax as lj
 from lugre_jax import cli
 from lugre_jax.model.friction import MODELS
-from lugre_jax.solver.batch import stack
 from lugre_jax.model.steady import elasticities
+from lugre_jax.solver.batch import stack
 from lugre_jax.solver.sensitivity import run_batch_with_jacobian
 
 

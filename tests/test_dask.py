@@ -82,9 +82,11 @@ class Processes:
         self.root = root
         self.started: list[subprocess.Popen] = []
 
-    def _spawn(self, name: str, args: list[str], env=None, dask: bool = True) -> subprocess.Popen:
+    def _spawn(self, name: str, args: list[str], env=None, dask: bool = True,
+               unset=()) -> subprocess.Popen:  # fmt: skip
+        """A process with this one's environment, `env` added and the names `unset` removed."""
         log = open(self.root / f"{name}.log", "w")  # noqa: SIM115 (closed with the process)
-        env = {**os.environ, **(env or {})}
+        env = {k: v for k, v in {**os.environ, **(env or {})}.items() if k not in unset}
         command = [DASK, *args] if dask else args
         proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env)
         log.close()  # the child holds its own copy
@@ -312,9 +314,9 @@ def test_workers_set_up_wrongly_are_named(config, tmp_path, capsys):
 
     with processes(tmp_path) as procs:
         address = procs.scheduler()
-        env = {k: v for k, v in os.environ.items() if k not in ("EQX_ON_ERROR", "XLA_FLAGS")}
         procs._spawn("bare", ["worker", address, "--nthreads", "2", "--no-nanny", "--host",
-                              "127.0.0.1", "--no-dashboard"], env)  # fmt: skip
+                              "127.0.0.1", "--no-dashboard"],
+                     unset=("EQX_ON_ERROR", "XLA_FLAGS"))  # fmt: skip
         wait_for_workers(address, 1)
         path = tmp_path / "c.toml"
         path.write_text(CONFIG)

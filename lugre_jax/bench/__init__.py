@@ -1,11 +1,17 @@
 """`lugre-jax bench`: the project against its peers on the same members, in one run.
 
-Sections: `solvers` (the engine, its variants and every peer, in this process),
-`scaling` (real sweeps end to end: throughput against the number of members, workers and
-chunk sizes, against CVODES on 2 processes), `startup` (compile cold and warm, and a
-one-member CLI run, in fresh processes). `report` writes the tables. Timings are medians of
-repeats on a shared, noisy machine: compare rows of one run, as ratios. `--quick` is a
-smoke test (few members, one repeat) that checks every peer ran and gave finite errors.
+Sections:
+- `endtoend`: whole processes as a user waits for them, `lugre-jax sweep` against the
+  CVODES peer script on 2 processes, plain and with sensitivities, 1,000 to 10,000
+  members; and 1 worker against 2;
+- `startup`: whole processes, cold and warm caches: `--help`, `simulate`, `steady`, and
+  sweeps after a change of a numeric setting;
+- `solvers`: one process of the engine (slot loop and chunks) against every peer, with
+  accuracy, the sensitivity cost and the lockstep.
+
+`report` writes the tables. Timings are medians of alternating repeats on a shared, noisy
+machine: compare rows of one run, as ratios. `--quick` is a smoke test (few members, one
+repeat) of every section that checks every peer ran and gave finite errors.
 """
 
 from __future__ import annotations
@@ -16,31 +22,34 @@ from pathlib import Path
 
 from .members import T1, four_param_members
 
-__all__ = ["T1", "four_param_members", "render", "run_bench"]
+__all__ = ["SECTIONS", "T1", "four_param_members", "render", "run_bench"]
+
+SECTIONS = ("endtoend", "startup", "solvers")
 
 
 def run_bench(out_dir: str | Path, *, quick: bool = False, readme: str | Path | None = None,
               sections: tuple[str, ...] | None = None) -> dict:  # fmt: skip
-    """Run the `sections` (default: all; with `quick`, the solvers only: the other two
-    start fresh processes and compile cold, which no smoke test should wait for)."""
+    """Run the `sections` (default: all) and write DIR/bench.json, bench.md and plots."""
     from ..sweep.provenance import provenance
 
-    if sections is None:
-        sections = ("solvers",) if quick else ("solvers", "scaling", "startup")
-    result = {"t1": T1, "quick": quick, "rows": []}
+    sections = SECTIONS if sections is None else sections
+    unknown = set(sections) - set(SECTIONS)
+    if unknown:
+        raise ValueError(f"unknown bench sections {sorted(unknown)}; choose from {SECTIONS}")
+    result = {"t1": T1, "quick": quick, "sections": list(sections)}
     cpu_before = _cpu_times()
-    if "solvers" in sections:
-        from .solvers import solver_rows
+    if "endtoend" in sections:
+        from .endtoend import endtoend_rows
 
-        result["rows"], result["sensitivity"], result["side_by_side"] = solver_rows(quick)
-    if "scaling" in sections:
-        from .scaling import scaling_rows
-
-        result["scaling"] = scaling_rows(quick)
+        result["endtoend"] = endtoend_rows(quick)
     if "startup" in sections:
         from .startup import startup_rows
 
         result["startup"] = startup_rows(quick)
+    if "solvers" in sections:
+        from .solvers import solver_rows
+
+        result["solvers"] = solver_rows(quick)
     result.update(load_average=os.getloadavg(), cpu_steal_fraction=_steal(cpu_before),
                   **provenance())  # fmt: skip
     out = Path(out_dir)
@@ -77,10 +86,10 @@ def render(out_dir: str | Path, readme: str | Path | None = None) -> dict:
 
     out = Path(out_dir)
     result = json.loads((out / "bench.json").read_text())
-    if result["rows"]:
-        plots.work_precision(result["rows"], out / "work_precision.png")
-    if "scaling" in result:
-        plots.throughput(result["scaling"]["vs_members"], out / "throughput.png")
+    if "solvers" in result:
+        plots.work_precision(result["solvers"]["rows"], out / "work_precision.png")
+    if "endtoend" in result:
+        plots.end_to_end(result["endtoend"], out / "end_to_end.png")
     (out / "bench.md").write_text(report.markdown(result))
     if readme is not None:
         report.update_readme(readme, result)

@@ -1,6 +1,10 @@
-"""The benchmark's members: the four-parameter ranges of `sweeps/four_params.toml`."""
+"""The benchmark's members: the four-parameter ranges of `sweeps/four_params.toml`, as
+configs (TOML files both the project and the CVODES peer read) and as arrays."""
 
 from __future__ import annotations
+
+import time
+from pathlib import Path
 
 import numpy as np
 
@@ -11,17 +15,43 @@ RANGES = {
     "E": {"low": 3e7, "high": 1e9, "scale": "log"},
     "sigma0": {"low": 1e5, "high": 1e7, "scale": "log"},
 }
+WRT = tuple(RANGES)  # the sensitivity sweeps' parameters
+
+
+def config_text(n: int, *, sensitivity: bool = False, t1: float = T1, method: str = "sobol",
+                execution: dict | None = None, simulation: dict | None = None) -> str:  # fmt: skip
+    """A sweep config of `n` members over the ranges (d v_plateau / d `WRT` if asked), with
+    `simulation` and `execution` keys beside t1."""
+    lines = ["[sweep]", f'method = "{method}"', f"n = {n}", "seed = 0"]
+    for name, spec in RANGES.items():
+        lines += ["", f"[params.{name}]", f"low = {spec['low']!r}", f"high = {spec['high']!r}"]
+        if "scale" in spec:
+            lines.append(f'scale = "{spec["scale"]}"')
+    lines += ["", "[simulation]", f"t1 = {t1!r}", *(f"{k} = {v!r}" for k, v in
+                                                  (simulation or {}).items())]  # fmt: skip
+    if execution:
+        lines += ["", "[execution]", *(f"{k} = {v!r}" for k, v in execution.items())]
+    if sensitivity:
+        quoted = ", ".join(f'"{p}"' for p in WRT)
+        lines += ["", "[sensitivity]", 'metrics = ["v_plateau"]', f"wrt = [{quoted}]"]
+    return "\n".join(lines).replace("'", '"') + "\n"
+
+
+def write_config(directory: Path, n: int, name: str | None = None, **options) -> Path:
+    """`config_text(n, **options)` as DIRECTORY/NAME.toml (by default named by its size)."""
+    name = name or f"sweep-{n}{'-sens' if options.get('sensitivity') else ''}"
+    path = Path(directory) / f"{name}.toml"
+    path.write_text(config_text(n, **options))
+    return path
 
 
 def sweep_config(n: int, method: str = "sobol", **execution):
     """A sweep over the ranges at the sweep defaults (t1 = T1), as a `SweepConfig`."""
+    import tomllib
+
     from ..sweep.config import parse_config
 
-    raw = {"sweep": {"method": method, "n": n, "seed": 0}, "params": RANGES,
-           "simulation": {"t1": T1}}  # fmt: skip
-    if execution:
-        raw["execution"] = execution
-    return parse_config(raw)
+    return parse_config(tomllib.loads(config_text(n, method=method, execution=execution)))
 
 
 def four_param_members(n: int, method: str = "sobol") -> dict[str, np.ndarray]:
@@ -35,8 +65,6 @@ def four_param_members(n: int, method: str = "sobol") -> dict[str, np.ndarray]:
 def median_time(fn, repeats: int, warmup: bool = True) -> tuple[float, object]:
     """Median wall time of `fn()` over `repeats` calls (after one warm-up call), and the
     last result."""
-    import time
-
     out = fn() if warmup else None
     times = []
     for _ in range(repeats):

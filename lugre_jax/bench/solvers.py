@@ -1,4 +1,5 @@
-"""Solver rows: the engine and its variants against every peer, on the same members.
+"""Solver rows: one process of the engine (the continuous slot loop and the chunked
+`diffeqsolve`, plain and with sensitivities) against every peer, on the same members.
 
 All in this process (one core), except CVODES on 2 processes. Accuracy is v(t1) against
 CVODES at rtol = atol = 1e-11 (the tight reference) and against the exact steady state.
@@ -11,80 +12,70 @@ import json
 
 import numpy as np
 
-from .members import T1, alternate, four_param_members, median_time, sweep_config
+from .members import T1, WRT, alternate, four_param_members, median_time, sweep_config
 
-SENSITIVITY = (("v_plateau", "v_peak"), ("m", "C", "E", "sigma0"))
-ERROR_TARGET = 1e-5  # worst v(t1) error against the tight reference, issue 5
+SENSITIVITY = (("v_plateau",), WRT)
+ERROR_TARGET = 1e-5  # worst v(t1) error against the tight reference
 SIDE_BY_SIDE_ROUNDS = 7
+RETRY = {"width": 16, "segment": 256, "max_steps": 50_000}  # the sweep's second pass
 
 
-def engine(members, settings, chunk_size, order, sensitivity=None):
-    """The sweep engine's solve path in this process: cost-ordered, padded chunks, then
-    the retry pass (members that ran out of steps, in chunks of 16 with the retry budget).
-
-    Returns a function of no arguments → (v_plateau, lockstep factor).
-    """
-    import pandas as pd
-
-    from ..model.params import Params
+def engine(members: dict, settings, batching: str = "slots", sensitivity=None, width=256):
+    """The solve of a sweep's worker in this process: its session over segments of the
+    cost-ordered queue, then the second pass for members out of steps. Compiles on the
+    first call. Returns a function of no arguments → (v_plateau, lockstep, rows)."""
+    from ..model.names import DEFAULTS
     from ..solver.status import Status
-    from ..sweep.chunks import plan
-    from ..sweep.engine import RETRY_CHUNK_SIZE
+    from ..sweep import queue
+    from ..sweep.session import Rows, Session, SessionSpec
 
     n = len(next(iter(members.values())))
-    table = pd.DataFrame(members)
-    table.insert(0, "member", np.arange(n))
-    chunks = plan(table, Params(), chunk_size, order=order)
-    retry_settings = dataclasses.replace(
-        settings, max_steps=sweep_config(n).execution.retry_max_steps
-    )
+    spec = SessionSpec(settings=settings, base=(), sensitivity=sensitivity, batching=batching,
+                       width=width)  # fmt: skip
+    retry = dataclasses.replace(spec, width=RETRY["width"], segment=RETRY["segment"],
+                                settings=dataclasses.replace(settings,
+                                                             max_steps=RETRY["max_steps"]))
+    block = {"member": np.arange(n, dtype=np.int64), **members}
+    sessions = {}
 
-    def solve(chunk_list, solver_settings, size, v, steps):
-        from ..solver.batch import batch_solver, stack
-
-        numbers = solver_settings.numbers()
-        solver = batch_solver(solver_settings.structure(), size, numbers, sensitivity)
-        lock, stuck = 0.0, []
-        for c in chunk_list:
-            k = len(c.members)
-            values = {a: np.concatenate([x, np.repeat(x[-1:], size - k)])
-                      for a, x in c.values.items()}  # fmt: skip
-            out = solver(stack(values).as_dict(), numbers)
-            v[c.members] = np.asarray(out["v_plateau"])[:k]
-            steps[c.members] = np.asarray(out["num_steps"])[:k]
-            lock += float(np.max(np.asarray(out["num_steps"]))) * size
-            stuck += list(c.members[np.asarray(out["status"])[:k] == Status.MAX_STEPS])
-        return lock, stuck
+    def solve(spec, segments):
+        session = sessions.get(spec) or sessions.setdefault(spec, Session(spec))
+        parts = [session.solve(s.member, s.values) for s in segments] + [session.finish()]
+        return Rows.concatenate(parts)
 
     def run():
-        v, steps = np.empty(n), np.empty(n)
-        lock, stuck = solve(chunks, settings, chunk_size, v, steps)
-        if stuck:
-            retry = plan(table.iloc[stuck].reset_index(drop=True), Params(), RETRY_CHUNK_SIZE,
-                         order="none", prefix="retry")  # fmt: skip
-            lock += solve(retry, retry_settings, RETRY_CHUNK_SIZE, v, steps)[0]
-        return v, lock / steps.sum()
+        rows = solve(spec, queue.segments([block], DEFAULTS, spec.segment, total=n))
+        stuck = rows.columns["member"][rows.columns["status"] == Status.MAX_STEPS]
+        if len(stuck):
+            mask = np.zeros(n, bool)
+            mask[stuck] = True
+            again = solve(retry, queue.segments([block], DEFAULTS, retry.segment,
+                                                skip=~mask, order="none"))  # fmt: skip
+            keep = ~np.isin(rows.columns["member"], stuck)
+            rows = Rows.concatenate([Rows({k: v[keep] for k, v in rows.columns.items()},
+                                          slot_steps=rows.slot_steps,
+                                          member_steps=rows.member_steps), again])
+        order = np.argsort(rows.columns["member"])
+        columns = {k: v[order] for k, v in rows.columns.items()}
+        return columns["v_plateau"], rows.slot_steps / rows.member_steps, columns
 
     return run
 
 
-def solver_rows(quick: bool) -> tuple[list[dict], dict | None, dict]:
-    """(rows, sensitivity cost, side by side) for `quick` (32 members, 1 repeat) or the
-    full 1024."""
+def solver_rows(quick: bool) -> dict:
+    """The rows, the side-by-side rounds, the sensitivity cost and the lockstep, for
+    `quick` (32 members, 1 repeat) or the full 1024 members."""
     import jax
-    from jax import lax
 
     from ..model.params import Params
     from ..model.reference import solve_reference
     from ..model.steady import steady_state
     from ..peers import cvodes
     from ..solver.batch import run_batch, stack
-    from ..solver.member import run_member
 
     n = 32 if quick else 1024
     n_scipy = 2 if quick else 32
     repeats = 1 if quick else 3
-    chunk = 16 if quick else 256
     members = four_param_members(n)
     params = stack(members)
     reference = cvodes.solve_members(members, t1=T1, rtol=1e-11, atol=1e-11)["v_end"]
@@ -92,68 +83,32 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict | None, dict]:
     rows = []
 
     def record(name, group, count, seconds, v, **extra):
-        idx = slice(0, count)
-        err = np.abs(np.asarray(v) / reference[idx] - 1)
+        err = np.abs(np.asarray(v) / reference[:count] - 1)
         row = {"name": name, "group": group, "members": count, "seconds": seconds,
-               "members_per_s": count / seconds,
-               "err_vs_reference_max": float(np.max(err)),
-               "err_vs_steady_max": float(np.max(np.abs(np.asarray(v) / exact[idx] - 1))),
+               "members_per_s": count / seconds, "err_vs_reference_max": float(np.max(err)),
+               "err_vs_steady_max": float(np.max(np.abs(np.asarray(v) / exact[:count] - 1))),
                **extra}  # fmt: skip
         rows.append(row)
         print(json.dumps(row), flush=True)
 
     default = sweep_config(n).simulation  # FusedKvaerno3, rtol = atol = 1e-6, n_save = 0...
-    name = f"lugre-jax engine {default.solver} rtol=1e-6"  # the variants below
-    solvers = (default.solver, "Kvaerno3", "Kvaerno4", "Kvaerno5")
-    variants = [(default.solver, default.rtol)] if quick else [
-        (s, tol) for s in solvers for tol in (1e-5, 1e-6, 1e-7)
-    ]  # fmt: skip
-    for solver, tol in variants:
-        settings = dataclasses.replace(default, solver=solver, rtol=tol, atol=tol)
-        seconds, (v, lock) = median_time(engine(members, settings, chunk, "cost"), repeats)
-        is_default = settings == default
-        record(f"lugre-jax engine {solver} rtol={tol:g}", solver, n, seconds, v,
-               lockstep=lock, chunk=chunk, default=is_default)  # fmt: skip
-    default_run = engine(members, default, chunk, "cost")  # compiled for its row above
-    seconds, (v, lock) = median_time(engine(members, default, chunk, "none"), repeats)
-    record(f"{name}, no ordering", "ordering off", n, seconds, v, lockstep=lock,
-           chunk=chunk)  # fmt: skip
-    # `--quick` is a smoke test of the peers: the engine's other variants (each its own
-    # compile, ~10 s) and the sensitivity solve (tested in test_linsolve.py and
-    # test_sensitivity_sweep.py) are left to the full run.
-    sensitivity = None
+    slots = engine(members, default)
+    for tol in (1e-6,) if quick else (1e-5, 1e-6, 1e-7):
+        settings = dataclasses.replace(default, rtol=tol, atol=tol)  # the same compile
+        seconds, (v, lock, _) = median_time(engine(members, settings), repeats)
+        record(f"lugre-jax slots {default.solver} rtol={tol:g}", "slots", n, seconds, v,
+               lockstep=lock, default=settings == default)  # fmt: skip
+    chunks = engine(members, default, "chunks")
+    seconds, (v, lock, _) = median_time(chunks, repeats)
+    record(f"lugre-jax chunks (diffeqsolve, 256 a chunk) {default.solver} rtol=1e-6", "chunks",
+           n, seconds, v, lockstep=lock)  # fmt: skip
     if not quick:
-        for linear in ("small", "lu"):
-            settings = dataclasses.replace(default, linear_solver=linear)
-            seconds, (v, lock) = median_time(engine(members, settings, chunk, "cost"), repeats)
-            record(f"{name}, linear solver '{linear}'",
-                   "linear solver", n, seconds, v, lockstep=lock, chunk=chunk)  # fmt: skip
-
-        # The sensitivity sweep's solve (plain metrics + d/d(m, C, E, sigma0) of v_plateau
-        # and v_peak by forward mode) against the plain one, same members and chunks.
-        # In alternating rounds, as the peers below: the ratio is the median of the rounds'.
-        sens_run = engine(members, default, chunk, "cost", SENSITIVITY)
-        sens_run()  # its compile
-        rounds = side_by_side(default_run, {"sensitivity": sens_run}, SIDE_BY_SIDE_ROUNDS,
-                              label="sensitivity rounds")  # fmt: skip
-        sensitivity = {"members": n, "plain_s": float(np.median(rounds["seconds"]["engine"])),
-                       "sensitivity_s": float(np.median(rounds["seconds"]["sensitivity"])),
-                       "ratio": rounds["speedup_median"]["sensitivity"],
-                       "ratios": rounds["speedup"]["sensitivity"], "metrics": SENSITIVITY[0],
-                       "wrt": SENSITIVITY[1]}  # fmt: skip
-        print(json.dumps({"sensitivity": sensitivity}), flush=True)
-
-    # diffrax as it comes: Kvaerno5, lineax LU, I-control (which needs more steps than the
-    # sweep's first-pass budget for some members).
-    naive = dataclasses.replace(default, solver="Kvaerno5", linear_solver="lu", pcoeff=0.0,
-                                icoeff=1.0, max_steps=8192)  # fmt: skip
-    seconds, out = median_time(lambda: jax.block_until_ready(run_batch(params, naive)), repeats)
-    record("naive jit(vmap(diffeqsolve)) Kvaerno5 rtol=1e-6", "naive", n, seconds,
-           out["v_plateau"])  # fmt: skip
-    loop = jax.jit(lambda p: lax.map(lambda q: run_member(q, default)["v_plateau"], p))
-    seconds, v = median_time(lambda: jax.block_until_ready(loop(params)), repeats)
-    record(f"jitted loop over members (lax.map) {default.solver} rtol=1e-6", "loop", n,
-           seconds, v)  # fmt: skip
+        naive = dataclasses.replace(default, solver="Kvaerno5", linear_solver="lu", pcoeff=0.0,
+                                    icoeff=1.0, max_steps=8192)  # fmt: skip
+        seconds, out = median_time(lambda: jax.block_until_ready(run_batch(params, naive)),
+                                   repeats)  # fmt: skip
+        record("naive jit(vmap(diffeqsolve)) Kvaerno5 rtol=1e-6", "naive", n, seconds,
+               out["v_plateau"])  # fmt: skip
 
     sub = {k: x[:n_scipy] for k, x in members.items()}
     for method in ("Radau", "BDF", "LSODA"):
@@ -171,29 +126,70 @@ def solver_rows(quick: bool) -> tuple[list[dict], dict | None, dict]:
         )
         record(f"CVODES (CasADi) rtol={tol:g}, serial", "CVODES serial", n, seconds,
                out["v_end"], rtol=tol)  # fmt: skip
-    # The peer for the side-by-side rounds: the fastest serial CVODES within 1e-5.
+    # The peer: the fastest serial CVODES within the error target.
     within = [r for r in rows if r["group"] == "CVODES serial"
               and r["err_vs_reference_max"] <= ERROR_TARGET] or [rows[-1]]  # fmt: skip
     peer_tol = max(within, key=lambda r: r["members_per_s"])["rtol"]
-    peers = {f"CVODES rtol={peer_tol:g}, serial": lambda: cvodes.solve_members(
-        members, t1=T1, rtol=peer_tol, atol=peer_tol)}  # fmt: skip
-    pool = None if quick else cvodes.worker_pool(2)
+    peers = {"chunks": lambda: chunks()[0],
+             f"CVODES rtol={peer_tol:g}, serial": lambda: cvodes.solve_members(
+                 members, t1=T1, rtol=peer_tol, atol=peer_tol)}  # fmt: skip
+    out = {"members": n, "rows": rows, "peer_rtol": peer_tol}
+    if quick:
+        out["side_by_side"] = side_by_side(lambda: slots()[0], peers, 1)
+        return out
+    pool = cvodes.worker_pool(2)
     try:
-        if pool is not None:
-            for tol in (1e-6, 1e-7, 1e-8):
-                seconds, out = median_time(lambda tol=tol: cvodes.solve_members_parallel(
-                    members, t1=T1, rtol=tol, atol=tol, pool=pool), repeats)  # fmt: skip
-                record(f"CVODES (CasADi) rtol={tol:g}, 2 processes", "CVODES 2 processes", n,
-                       seconds, out["v_end"], rtol=tol)  # fmt: skip
-            peers[f"CVODES rtol={peer_tol:g}, 2 processes"] = (
-                lambda: cvodes.solve_members_parallel(members, t1=T1, rtol=peer_tol,
-                                                      atol=peer_tol, pool=pool))  # fmt: skip
-        side = side_by_side(default_run, peers, rounds=1 if quick else SIDE_BY_SIDE_ROUNDS)
+        seconds, v = median_time(lambda: cvodes.solve_members_parallel(
+            members, t1=T1, rtol=peer_tol, atol=peer_tol, pool=pool)["v_end"], repeats)
+        record(f"CVODES (CasADi) rtol={peer_tol:g}, 2 processes", "CVODES 2 processes", n,
+               seconds, v, rtol=peer_tol)  # fmt: skip
+        peers[f"CVODES rtol={peer_tol:g}, 2 processes"] = lambda: cvodes.solve_members_parallel(
+            members, t1=T1, rtol=peer_tol, atol=peer_tol, pool=pool)
+        out["side_by_side"] = side_by_side(lambda: slots()[0], peers, SIDE_BY_SIDE_ROUNDS)
     finally:
-        if pool is not None:
-            pool.close()
-            pool.join()
-    return rows, sensitivity, side
+        pool.close()
+        pool.join()
+    out["sensitivity"] = sensitivity_rows(members, default, slots)
+    out["lockstep"] = lockstep_rows(default)
+    return out
+
+
+def sensitivity_rows(members, default, slots) -> dict:
+    """The sensitivity solve (d v_plateau / d(m, C, E, σ0)) against the plain one, in
+    alternating rounds, for the slot loop and the chunked path; and the derivatives'
+    agreement between the two."""
+    out = {"metrics": SENSITIVITY[0], "wrt": SENSITIVITY[1]}
+    for batching, plain in (("slots", slots), ("chunks", engine(members, default, "chunks"))):
+        sens = engine(members, default, batching, SENSITIVITY)
+        sens()  # its compile
+        rounds = side_by_side(lambda plain=plain: plain()[0], {"sensitivity": sens},
+                              SIDE_BY_SIDE_ROUNDS, label=f"{batching} sensitivity")
+        out[batching] = {"plain_s": float(np.median(rounds["seconds"]["engine"])),
+                         "sensitivity_s": float(np.median(rounds["seconds"]["sensitivity"])),
+                         "ratio": rounds["speedup_median"]["sensitivity"],
+                         "ratios": rounds["speedup"]["sensitivity"]}  # fmt: skip
+        out[f"{batching}_columns"] = sens()[2]
+    a, b = out.pop("slots_columns"), out.pop("chunks_columns")
+    out["max_elasticity_difference"] = float(max(
+        np.nanmax(np.abs((a[f"d_v_plateau_d_{p}"] - b[f"d_v_plateau_d_{p}"]) * a[p]
+                         / a["v_plateau"])) for p in SENSITIVITY[1]))  # fmt: skip
+    print(json.dumps({"sensitivity": out}), flush=True)
+    return out
+
+
+def lockstep_rows(default) -> list[dict]:
+    """Slot-steps ÷ the members' own steps of one process at 1,000 and 10,000 members."""
+    rows = []
+    for n in (1000, 10_000):
+        members = four_param_members(n)
+        for sens in (None, SENSITIVITY):
+            run = engine(members, default, "slots", sens)
+            seconds, (_, lock, _) = median_time(run, 1)
+            row = {"members": n, "sensitivity": sens is not None, "lockstep": lock,
+                   "seconds": seconds, "members_per_s": n / seconds}  # fmt: skip
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return rows
 
 
 def side_by_side(engine_run, peers: dict, rounds: int, label: str = "side_by_side") -> dict:
@@ -209,3 +205,4 @@ def side_by_side(engine_run, peers: dict, rounds: int, label: str = "side_by_sid
            "speedup_median": {k: float(np.median(v)) for k, v in speedups.items()}}  # fmt: skip
     print(json.dumps({label: out}), flush=True)
     return out
+

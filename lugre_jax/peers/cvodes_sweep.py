@@ -12,8 +12,9 @@ differentiated, whatever `metrics` says). `status` is "ok", "solver_failed" wher
 up, or "end_of_stroke" where x(t1) is past `[simulation] stop_fraction` of the stroke V0/A2
 (the values of that row are meaningless: the peer has no end-of-stroke event).
 
-Neither this process nor its workers import JAX. The physical checks of `lugre-jax sweep`
-(`sampling.check`) are not made: they build a `Params`, which imports JAX.
+Neither this process nor its workers import JAX. The members are checked as
+`lugre-jax sweep` checks them (`sampling.check`: non-physical members and gates beyond the
+stroke are refused, exit 2), so that both sides refuse and solve the same configs.
 """
 
 from __future__ import annotations
@@ -99,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = sweep_config.load_config(args.config)
         sampling.count(config)  # refuses a table without rows
+        sampling.check(config)
     except sweep_config.ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

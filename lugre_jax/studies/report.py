@@ -12,6 +12,9 @@ from .. import plots
 from ..solver.columns import elasticity_name
 
 
+SUMMARY_METRICS = ("v_plateau", "v_peak", "p2_peak", "t_settle")
+
+
 def _elasticity_summary(table: pd.DataFrame, metric: str, wrt) -> pd.DataFrame:
     ok = table[table["status"] == "ok"]
     rows = []
@@ -44,11 +47,20 @@ def _markdown_table(frame: pd.DataFrame) -> str:
 def write_report(sweep_dir: str | Path) -> Path:
     """Write DIR/report/report.md with its PNGs and CSV tables; return the Markdown path."""
     root = Path(sweep_dir)
-    results = root / "results.parquet"
+    run_path = root / "run.json"
+    if not run_path.exists():
+        raise FileNotFoundError(f"{run_path} not found: is {root} a finished sweep?")
+    run = json.loads(run_path.read_text())
+    # results.parquet, or a partitioned results/ dataset (named as in run.json)
+    results = root / Path(run["results"]).name
     if not results.exists():
         raise FileNotFoundError(f"{results} not found: is {root} a finished sweep?")
-    table = pd.read_parquet(results)
-    run = json.loads((root / "run.json").read_text())
+    sens = run["config"].get("sensitivity")
+    # Only the columns shown: a dataset too large for memory has few of them.
+    wanted = ["status", *SUMMARY_METRICS]
+    if sens:
+        wanted += [elasticity_name(m, p) for m in sens["metrics"] for p in sens["wrt"]]
+    table = pd.read_parquet(results, columns=wanted)
     out = root / "report"
     out.mkdir(exist_ok=True)
     lines = [
@@ -59,12 +71,11 @@ def write_report(sweep_dir: str | Path) -> Path:
         "",
     ]
     ok = table[table["status"] == "ok"]
-    describe = ok[["v_plateau", "v_peak", "p2_peak", "t_settle"]].describe().T.reset_index()
+    describe = ok[list(SUMMARY_METRICS)].describe().T.reset_index()
     describe = describe.rename(columns={"index": "metric"})
     describe.to_csv(out / "metrics_summary.csv", index=False)
     lines += ["## Metrics (ok members)", "", _markdown_table(describe), ""]
 
-    sens = run["config"].get("sensitivity")
     if sens:
         for metric in sens["metrics"]:
             summary = _elasticity_summary(table, metric, sens["wrt"])

@@ -35,6 +35,8 @@ _EXECUTION_KEYS = ("batching", "width", "segment", "chunk_size", "workers", "ord
                    "retry_max_steps")  # fmt: skip
 _SENSITIVITY_KEYS = ("metrics", "wrt", "global")
 GLOBAL_METHODS = ("sobol",)
+RETRY_WIDTH = 16  # slots of the second pass (members out of steps): few members, slow ones
+RETRY_SEGMENT = 256
 
 
 class ConfigError(ValueError):
@@ -263,17 +265,23 @@ def parse_simulation(path, table: dict) -> SolverSettings:
         raise ConfigError(path, "simulation", str(exc)) from None
 
 
+LIMITS = (("width", 8, 4096), ("segment", 1, 65_536), ("chunk_size", 1, 4096),
+          ("workers", 0, 1024), ("retry_max_steps", 0, 10_000_000))  # fmt: skip
+
+
 def _execution(path, table: dict) -> Execution:
     check_keys(path, "execution.", table, _EXECUTION_KEYS)
     kw: dict[str, Any] = {}
     if "batching" in table:
         kw["batching"] = choice(path, "execution.batching", table["batching"], BATCHING)
-    for key, minimum in (("width", 8), ("segment", 1), ("chunk_size", 1), ("workers", 0),
-                         ("retry_max_steps", 0)):  # fmt: skip
+    # Upper bounds: what one worker holds at once (slots, a segment's rows, a chunk's
+    # saved steps) must stay a small share of a machine's memory.
+    for key, minimum, maximum in LIMITS:
         if key in table:
             kw[key] = number(path, f"execution.{key}", table[key], integer=True)
-            if kw[key] < minimum:
-                raise ConfigError(path, f"execution.{key}", f"must be at least {minimum}")
+            if not minimum <= kw[key] <= maximum:
+                message = f"must lie in {minimum}..{maximum:_}, got {kw[key]:_}"
+                raise ConfigError(path, f"execution.{key}", message)
     if "order" in table:
         kw["order"] = choice(path, "execution.order", table["order"], ORDERS)
     return Execution(**kw)
@@ -282,15 +290,12 @@ def _execution(path, table: dict) -> Execution:
 def _sensitivity(path, table: dict, settings: SolverSettings, method: str, varied, table_file):
     check_keys(path, "sensitivity.", table, _SENSITIVITY_KEYS)
     allowed = tuple(m for m in metric_names(settings) if m not in NOT_DIFFERENTIABLE)
-    metrics = table.get("metrics", ["v_plateau"])
-    if not isinstance(metrics, list) or not metrics:
-        raise ConfigError(path, "sensitivity.metrics", "must be a non-empty list of metric names")
+    metrics = _strings(path, "sensitivity.metrics", table.get("metrics", ["v_plateau"]),
+                       "metric names")  # fmt: skip
     for name in metrics:
         choice(path, "sensitivity.metrics", name, allowed)
     if "wrt" in table:
-        wrt = table["wrt"]
-        if not isinstance(wrt, list) or not wrt:
-            raise ConfigError(path, "sensitivity.wrt", "must be a non-empty list of parameters")
+        wrt = _strings(path, "sensitivity.wrt", table["wrt"], "parameters")
         for name in wrt:
             if name not in ALL_NAMES:
                 raise ConfigError(
@@ -308,6 +313,12 @@ def _sensitivity(path, table: dict, settings: SolverSettings, method: str, varie
         if method != "sobol":
             raise ConfigError(path, "sensitivity.global", "global = 'sobol' needs method = 'sobol'")
     return Sensitivity(tuple(metrics), tuple(dict.fromkeys(wrt)), global_method)
+
+
+def _strings(path, key: str, value: Any, what: str) -> list[str]:
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise ConfigError(path, key, f"must be a non-empty list of {what}, got {value!r}")
+    return value
 
 
 def read_toml(path: Path) -> dict[str, Any]:
@@ -357,6 +368,8 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
     check_keys(path, "sweep.", sweep, _SWEEP_KEYS)
     method = choice(path, "sweep.method", sweep.get("method", "sobol"), METHODS)
     seed = number(path, "sweep.seed", sweep.get("seed", 0), integer=True)
+    if not 0 <= seed < 2**63:
+        raise ConfigError(path, "sweep.seed", f"must be a whole number ≥ 0, got {seed}")
 
     base = parse_base(path, raw)
     specs = tuple(_param_spec(path, name, t, method) for name, t in raw.get("params", {}).items())
@@ -364,7 +377,7 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
     if method == "table":
         if specs:
             raise ConfigError(path, "params", "method = 'table' takes its members from the file")
-        if "file" not in sweep:
+        if not isinstance(sweep.get("file"), str) or not sweep["file"]:
             raise ConfigError(path, "sweep.file", "method = 'table' needs file = 'points.csv'")
         table_path = (path.parent / sweep["file"]).resolve()
         if not table_path.is_file():

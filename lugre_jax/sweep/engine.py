@@ -19,15 +19,12 @@ from ..solver.status import Status
 from . import queue as queue_mod
 from . import sampling
 from .assemble import assemble
-from .config import SweepConfig
+from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
 from .executors import Executor, make_executor
 from .provenance import provenance
 from .session import Rows, SessionSpec
 from .size import check_size
 from .store import SweepStore, atomic_write_json
-
-RETRY_WIDTH = 16  # slots of the second pass: few members, and slow ones
-RETRY_SEGMENT = 256
 
 
 class SweepInterrupted(Exception):

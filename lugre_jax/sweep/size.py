@@ -15,9 +15,10 @@ import shutil
 from pathlib import Path
 
 from ..solver.columns import derivative_name, metric_names
-from .config import SweepConfig
+from .config import RETRY_WIDTH, SweepConfig
 from .sampling import WHOLE_DESIGN_LIMIT
 
+WORKER_SHARE = 0.5  # of the available memory, for what the local workers hold together
 TRACKING_SHARE = 0.25  # of the available memory, for the coordinator's per-member bytes
 SINGLE_FILE_SHARE = 0.125  # of the available memory, for one table (pandas sorts it)
 SINGLE_FILE_OVERHEAD = 4  # bytes in memory per byte of table while it is assembled
@@ -53,6 +54,20 @@ def _human(n: float) -> str:
     return f"{n:.3g} PB"
 
 
+def worker_bytes(config: SweepConfig) -> int:
+    """An upper estimate of what one worker holds, whatever the sweep's size: the slots'
+    step history (16 bytes per slot and step, where t_settle is wanted; 8 per tangent
+    more where it is differentiated) or a chunk's saved steps (about 12 floats per member
+    and step, per tangent), and the trajectory samples (`n_save`)."""
+    sim, run, sens = config.simulation, config.execution, config.sensitivity
+    tangents = len(sens.wrt) if sens is not None else 0
+    passes = ((run.width if run.batching == "slots" else run.chunk_size, sim.max_steps),
+              (RETRY_WIDTH, run.retry_max_steps))  # the second pass runs on few slots
+    per_step = 16 if run.batching == "slots" else 96
+    return max(width * (per_step * (steps + 1) + 64 * sim.n_save) * (1 + tangents)
+               for width, steps in passes)  # fmt: skip
+
+
 def check_size(config: SweepConfig, members: int, out_dir: str | os.PathLike) -> Sizing:
     """The plan for `members` members, or `SizeError` naming what does not fit and how
     to proceed."""
@@ -76,6 +91,15 @@ def check_size(config: SweepConfig, members: int, out_dir: str | os.PathLike) ->
             f"{config.path}: {what}: {design} is generated all at once, at most "
             f"{WHOLE_DESIGN_LIMIT:,} members; use method = 'sobol' or 'random' (generated "
             "block by block), or split the sweep"
+        )
+    held = worker_bytes(config) * max(config.execution.workers, 1)
+    if held > WORKER_SHARE * memory:
+        raise SizeError(
+            f"{config.path}: execution: each worker would hold about "
+            f"{_human(worker_bytes(config))} ({_human(held)} for "
+            f"{max(config.execution.workers, 1)}; {_human(memory)} available): lower "
+            "simulation.max_steps, execution.retry_max_steps, simulation.n_save or the "
+            "batch width (execution.width / chunk_size), or use fewer workers"
         )
     tracking = 2 * members
     if tracking > TRACKING_SHARE * memory or disk > free:

@@ -41,7 +41,8 @@ MAX_RESPAWNS = 8  # per run: a machine that keeps killing workers is not worth f
 def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) -> None:
     """A worker process (its environment set at spawn: `runtime.worker_environment`).
 
-    Requests: ("session", spec) → ("ready", index); ("solve", id, segment) → ("rows", id,
+    Requests: ("session", spec) → ("ready", index, where each compiled solve came from:
+    `compiled.origins`); ("solve", id, segment) → ("rows", id,
     rows) or ("error", id, text); ("finish",) → ("finished", rows) or ("error", None, text);
     ("stop",) ends it.
     """
@@ -54,6 +55,7 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
             os.sched_setaffinity(0, {cpu})
         except OSError:
             pass
+    from .. import compiled
     from ..runtime import configure
     from .executors import solve_alone
     from .session import Session, doom
@@ -68,10 +70,10 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
             if kind == "session":
                 spec = request[1]
                 session = sessions.get(spec) or sessions.setdefault(spec, Session(spec))
-                connection.send(("ready", index))
+                connection.send(("ready", index, dict(compiled.origins)))
             elif kind == "fresh":  # after a failure: start the slots empty
                 session = sessions[spec] = Session(spec)
-                connection.send(("ready", index))
+                connection.send(("ready", index, dict(compiled.origins)))
             elif kind in ("solve", "alone"):
                 _, ident, segment = request
                 doom(segment.member)
@@ -108,6 +110,10 @@ class _Worker:
         self.in_flight = 0  # segments sent, not yet answered
         self.finishing = False
         self.errors = 0  # in a row
+        self.members = 0  # returned, over its lifetime
+        self.busy = 0.0  # seconds spent solving
+        self.last = 0.0  # when its last rows came back, from the start of the run
+        self.solves: dict[str, str] = {}  # its compiled solves: "traced", "file"...
 
     def send(self, message) -> None:
         """Send, unless the worker has died: its closed socket is seen by the next `wait`
@@ -159,6 +165,7 @@ class WorkerPool:
     def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]:
         """Solve `segments` on the workers; yield rows as members finish, each once."""
         ledger = Ledger()
+        started = time.perf_counter()
         pending: collections.deque[Segment] = collections.deque()
         alone: collections.deque[Segment] = collections.deque()
         source = iter(segments)
@@ -218,12 +225,14 @@ class WorkerPool:
                 kind = message[0]
                 if kind == "ready":
                     worker.ready = True
+                    worker.solves = message[2]
                     self.ready_seconds.append(time.perf_counter() - worker.started)
                     feed(worker)
                 elif kind == "rows":
                     worker.errors = 0
                     worker.in_flight -= 1
                     rows = message[2]
+                    self._account(worker, rows, started)
                     ledger.returned(worker.index, rows)
                     if isolating == worker.index:
                         isolating = None
@@ -232,6 +241,7 @@ class WorkerPool:
                 elif kind == "finished":
                     worker.errors = 0
                     rows = message[1]
+                    self._account(worker, rows, started)
                     ledger.returned(worker.index, rows)
                     yield rows
                     again, lone = ledger.fail(worker.index)  # nothing should be left
@@ -267,6 +277,11 @@ class WorkerPool:
                     finished.discard(worker.index)
                     worker.finishing = False
                     feed(worker)
+
+    def _account(self, worker: _Worker, rows: Rows, started: float) -> None:
+        worker.members += len(rows)
+        worker.busy += rows.seconds
+        worker.last = time.perf_counter() - started
 
     def _replace(self, worker: _Worker) -> _Worker:
         self.deaths += 1
@@ -311,6 +326,13 @@ class WorkerPool:
         return {"kind": "process-pool", "workers": self.size, "pinned": self.pin
                 and len(self.cpus) >= self.size, "worker_deaths": self.deaths,
                 "seconds_to_ready": [round(s, 3) for s in self.ready_seconds],
+                # Per worker (by index): members solved, seconds busy solving, when its
+                # last rows came back (from the start of the last run: how even the split)
+                # and where its compiled solves came from (traced here, or loaded).
+                "per_worker": {w.index: {"members": w.members, "busy_s": round(w.busy, 3),
+                                         "last_result_s": round(w.last, 3),
+                                         "solves": w.solves}
+                               for w in self.workers.values()},
                 "xla_flags": worker_environment()["XLA_FLAGS"]}  # fmt: skip
 
 
