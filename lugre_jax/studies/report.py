@@ -11,7 +11,6 @@ import pandas as pd
 from .. import plots
 from ..solver.columns import elasticity_name
 
-
 SUMMARY_METRICS = ("v_plateau", "v_peak", "p2_peak", "t_settle")
 
 
