@@ -28,9 +28,11 @@ run: setup
 reproduce: setup
 	$(BIN)/lugre-jax reproduce --out results/paper
 
+# Two pytest processes, a test file each at a time: the suite is mostly compiling, one
+# core per process; the compiled solves are shared through the persistent cache.
 test: setup
 	$(BIN)/ruff check lugre_jax tests benchmarks
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

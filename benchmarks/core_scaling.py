@@ -1,16 +1,19 @@
 """How much a second process adds on this machine: one process alone against two at once.
 
-    .venv/bin/python -m benchmarks.core_scaling [--members 1024] [--rounds 3]
+    .venv/bin/python -m benchmarks.core_scaling [--members 1024] [--rounds 3] [--quick]
 
-For the engine (the sweep's chunk solve, chunks of 256, warm) and for the CVODES peer (rtol
-1e-7), each round runs one process alone, pinned to core 1, then two at once, pinned to
-cores 0 and 1, on the same members; each process reports its own members/s after a warm-up.
-The rounds alternate engine and CVODES, so both see the same background load. Printed: the
-per-process rates and the scaling (two processes' total ÷ one alone), medians over rounds.
+For the engine (a sweep worker's solve: the slot loop of 256 slots at the sweep defaults,
+warm, `lugre_jax.bench.solvers.engine`) and for the CVODES peer (rtol 1e-7), each round
+runs one process alone, pinned to core 1, then two at once, pinned to cores 0 and 1, on the
+same members; each process reports its own members/s after a warm-up. The rounds alternate
+engine and CVODES, so both see the same background load. Printed: the per-process rates
+and the scaling (two processes' total ÷ one alone), medians over rounds.
 
 Why: on a 2-vCPU virtual machine the two vCPUs may share a physical core or memory
 bandwidth with each other or with other tenants, so "2 processes" need not mean 2× one, for
 any solver; the end-to-end comparison against CVODES on 2 processes depends on it.
+
+`--quick`: 64 members, 1 round.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ def _engine_rate(n: int) -> float:
     from lugre_jax.bench.members import four_param_members, sweep_config
     from lugre_jax.bench.solvers import engine
 
-    run = engine(four_param_members(n), sweep_config(n).simulation, 256, "cost")
+    run = engine(four_param_members(n), sweep_config(n).simulation)
     run()
     start = time.perf_counter()
     run()
@@ -51,7 +54,7 @@ def _cvodes_rate(n: int) -> float:
 
 
 def _spawn(which: str, n: int, core: int) -> subprocess.Popen:
-    from lugre_jax.sweep.executors import worker_environment
+    from lugre_jax.runtime import worker_environment
 
     command = ["taskset", "-c", str(core), sys.executable, "-m", "benchmarks.core_scaling",
                "--child", which, "--members", str(n)]  # fmt: skip
@@ -65,11 +68,16 @@ def _rates(which: str, n: int, cores: list[int]) -> list[float]:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--members", type=int, default=1024)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--quick", action="store_true", help="64 members, 1 round")
     parser.add_argument("--child", choices=["engine", "cvodes"], help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.quick:
+        args.members, args.rounds = 64, 1
     if args.child:
         print(_engine_rate(args.members) if args.child == "engine" else _cvodes_rate(args.members))
         return 0

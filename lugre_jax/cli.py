@@ -200,7 +200,7 @@ def cmd_sweep(args) -> int:
     executor = None
     if args.scheduler is not None:
         from .sweep import sampling
-        from .sweep.executors import make_executor
+        from .sweep.engine import make_executor
         from .sweep.store import SweepStore
 
         # Check the config and DIR before reaching out to a cluster.
@@ -234,6 +234,8 @@ def cmd_sweep(args) -> int:
     if not args.no_plots and result.store.plots_dir.exists():
         wrote.append(f"{result.store.plots_dir}/")
     print("wrote " + ", ".join(wrote))
+    for note in run.get("notes", []):
+        print(f"lugre-jax: note: {note}", file=sys.stderr)
     return 0
 
 
@@ -409,11 +411,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except Exception as exc:
         from .sweep.engine import SweepInterrupted, WriteFailed
+        from .sweep.executors import SweepFailed
 
         if isinstance(exc, SweepInterrupted):
             print(f"lugre-jax: {exc}", file=sys.stderr)
             return 130
-        if isinstance(exc, WriteFailed):
+        if isinstance(exc, WriteFailed | SweepFailed):
             print(f"lugre-jax: error: {exc}; the finished members are saved: fix it and "
                   "run again with --resume", file=sys.stderr)  # fmt: skip
             return EXIT_FAILED

@@ -74,7 +74,8 @@ def test_peak_matches_radau(radau_cases, case):
         method="bounded",
         options={"xatol": 1e-9},
     )
-    # Metrics come from 1 ms samples refined by a parabola: ~1e-5 s and 1e-6 relative.
+    # Metrics come from the solver's steps, the peak refined on the step's Hermite
+    # interpolant: ~1e-5 s and 1e-6 relative.
     assert abs(result.metrics["t_peak"] - best.x) < 2e-5
     assert abs(result.metrics["v_peak"] / -best.fun - 1) < 1e-5
 

@@ -300,6 +300,26 @@ def test_killed_worker_loses_nothing(reference_sweep, small_config, tmp_path):
                                rtol=1e-7)  # fmt: skip
 
 
+def test_failed_solve_on_a_worker_loses_nothing(reference_sweep, small_config, tmp_path):
+    """A solve that raises on a worker with more segments in flight: the worker starts its
+    slots afresh, what it answers to the earlier requests is dropped, and every member is
+    solved again elsewhere, exactly once, with the same values."""
+    out = tmp_path / "out"
+    config = write(tmp_path, SMALL.replace("workers = 0", "workers = 2\nsegment = 3\nwidth = 8"))
+    marker = tmp_path / "failed"
+    proc = _cli("sweep", str(config), "--out", str(out), "--no-progress", "--no-plots",
+                env={"LUGRE_JAX_TEST_RAISE_ON_MEMBER": f"0:{marker}"})  # fmt: skip
+    _, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr
+    assert marker.exists(), "no solve failed: nothing was tested"
+    run = json.loads((out / "run.json").read_text())
+    assert run["executor"]["worker_deaths"] == 0
+    table = pd.read_parquet(out / "results.parquet")
+    assert list(table["member"]) == list(range(24)) and set(table["status"]) == {"ok"}
+    np.testing.assert_allclose(table["v_plateau"], reference_sweep.table["v_plateau"],
+                               rtol=1e-7)  # fmt: skip
+
+
 def test_member_that_kills_every_worker_is_isolated(reference_sweep, small_config, tmp_path):
     """A member whose solve kills its worker each time: solved alone after two deaths, it
     gets status solver_failed; every other member is solved as usual."""

@@ -128,7 +128,7 @@ def _markdown(table: pd.DataFrame, summary: dict) -> str:
         " kg** (printed 82 kg).",
         "",
         "Gate positions (Tables 2-4 give only the first gate, 50 mm below the upper dead "
-        "point; the others are assumptions, see `lugre_jax/paper.py`): "
+        "point; the others are assumptions, see `lugre_jax/experiments/paper.py`): "
         + ", ".join(f"{1e3 * a:.0f}-{1e3 * b:.0f} mm" for a, b in summary["gate_pairs_m"])
         + ". The paper's 300 mm stroke does not fit its V0 = 628.32e-6 m³ (V0/A2 = 200 mm).",
         "",

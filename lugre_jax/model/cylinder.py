@@ -55,7 +55,7 @@ def rates(y, p: Params, model: friction.FrictionModel = LUGRE):
 
     `y` is a tuple of four scalars (or equal-shape arrays), and so is the result: under
     `vmap` each state component stays a contiguous array, which measured 2.4× faster per
-    step than a (batch, 4) array (`benchmarks/step_cost.py`). Models without an internal
+    step than a (batch, 4) array when it was chosen. Models without an internal
     state (Coulomb, Stribeck) keep z at 0.
     """
     x, v, z, p2 = y

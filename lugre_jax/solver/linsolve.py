@@ -100,10 +100,11 @@ def _factor_transposed(e):
 
 class CylinderSolve(lx.AbstractLinearSolver):
     """Solves the cylinder's Newton systems by its sparsity: ~20 flops per solve and a
-    handful per factorization, against a dense 4×4 inverse (measured in
-    `benchmarks/profile_step.py`). Entries outside the pattern are ignored, which is exact
-    for the cylinder; for another matrix it would make the chord iteration slower, not
-    its fixed point wrong, since the residual is always evaluated exactly."""
+    handful per factorization, against a dense 4×4 inverse (`python -m
+    benchmarks.profile_step --linear-solver` compares them). Entries outside the pattern
+    are ignored, which is exact for the cylinder; for another matrix it would make the
+    chord iteration slower, not its fixed point wrong, since the residual is always
+    evaluated exactly."""
 
     def init(self, operator: lx.AbstractLinearOperator, options: dict[str, Any]):
         del options

@@ -85,8 +85,9 @@ class SolverSettings:
         if not 0 < self.stop_fraction < 1:
             raise ValueError(f"stop_fraction must lie in (0, 1), got {self.stop_fraction}")
         for upper, lower in self.gates:
-            if not 0 <= upper < lower:
-                raise ValueError(f"gate pair ({upper}, {lower}) must satisfy 0 <= upper < lower")
+            # A gate at 0 is where every run starts: it is never crossed.
+            if not 0 < upper < lower:
+                raise ValueError(f"gate pair ({upper}, {lower}) must satisfy 0 < upper < lower")
         check_choice(self.friction, FRICTION_MODELS, "friction model")
         # Gates as tuples of floats, however given (lists from a config, numpy values).
         object.__setattr__(self, "gates", tuple((float(a), float(b)) for a, b in self.gates))

@@ -626,7 +626,7 @@ def solver(layout: Layout):
         queue = Queue(jax.ShapeDtypeStruct((N_PARAMS, layout.queue), jnp.float64),
                       jax.ShapeDtypeStruct((layout.queue,), jnp.int64),
                       jax.ShapeDtypeStruct((), jnp.int64))  # fmt: skip
-        numbers = SolverSettings(gates=((0.0, 1.0),) * layout.structure.n_gates).numbers()
+        numbers = SolverSettings(gates=((0.5, 1.0),) * layout.structure.n_gates).numbers()
         drain = jax.ShapeDtypeStruct((), jnp.bool_)
         if layout.sensitivity is None:
             example = (slots, queue, numbers.example(), drain)

@@ -152,7 +152,7 @@ def solve(params: Params, structure: Structure, numbers: Numbers) -> RawSolution
     # cheap to store: one row per step); uniform samples only when a trajectory is wanted.
     # The four states of a step are saved as one (4,) row: under `vmap` each saved leaf is
     # a scatter into its buffer per step, and 2 scatters (t, row) instead of 5 measured
-    # 0.6× the cost of a step (`benchmarks/profile_step.py`).
+    # 0.6× the cost of a step when it was chosen.
     subs = [diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(steps=True, fn=_stack_state)]
     if structure.n_save:
         subs.append(diffrax.SubSaveAt(ts=ts))

@@ -71,7 +71,10 @@ def load_design(path: str | Path) -> DesignConfig:
     base = parse_base(path, raw)
     start = Params.from_mapping(base)
 
-    fit = tuple(design.get("fit", []))
+    fit = design.get("fit", [])
+    if not isinstance(fit, list) or not all(isinstance(name, str) for name in fit):
+        raise ConfigError(path, "design.fit", f"must be a list of parameter names, got {fit!r}")
+    fit = tuple(fit)
     for name in fit:
         if name not in ALL_NAMES:
             raise ConfigError(path, "design.fit", f"unknown parameter '{name}'{suggest(name)}")

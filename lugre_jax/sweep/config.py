@@ -88,7 +88,7 @@ class Sensitivity:
     """Local derivatives of `metrics` with respect to `wrt`, for every member (autodiff).
 
     `global_method = "sobol"`: the members are SALib's Saltelli design for Sobol indices
-    (`n` is then the base sample count N, a power of 2, and the sweep has N·(2D + 2)
+    (`n` is then the base sample count N, a power of 2, and the sweep has N·(D + 2)
     members), analysed after the sweep.
     """
 

@@ -1,8 +1,11 @@
-"""Chunks on a Dask cluster: a running scheduler (`tcp://HOST:PORT`) or our own (`local:N`).
+"""Segments on a Dask cluster: a running scheduler (`tcp://HOST:PORT`) or our own (`local:N`).
 
-Each chunk is its own future. A worker that dies mid-chunk is replaced by Dask: the scheduler
-reruns the chunks it held on the other workers (up to `distributed.scheduler.allowed-failures`
-deaths per chunk), so the sweep sees every chunk's result exactly once.
+Each segment of members is its own future, solved by a worker's session (its slots drained
+at the end of the segment). A worker that dies mid-segment is replaced by Dask: the
+scheduler reruns the segments it held on the other workers (up to
+`distributed.scheduler.allowed-failures` deaths per segment), so the sweep sees every
+segment's result exactly once; a segment that kills every worker it meets is bisected
+down to the member that does, which gets status solver_failed.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from distributed import Client, KilledWorker, LocalCluster, WorkerPlugin, as_com
 from distributed.core import rpc
 
 from ..runtime import worker_environment
+from .executors import SweepFailed
 
 _TCP = re.compile(r"tcp://(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\[\]]+):(?P<port>\d{1,5})")
 _LOCAL = re.compile(r"local:(?P<workers>\d+)")
@@ -31,8 +35,8 @@ class SchedulerError(Exception):
     """The Dask scheduler is malformed, unreachable, has no workers, or was lost mid-run."""
 
 
-class ChunkLostError(RuntimeError):
-    """A chunk was given up on: every worker that ran it died (Dask's `KilledWorker`)."""
+class ChunkLostError(SweepFailed):
+    """A segment was given up on: every worker that ran it died (Dask's `KilledWorker`)."""
 
 
 class _Runtime(WorkerPlugin):
@@ -146,7 +150,7 @@ def _identify(address: str, timeout: float) -> dict[str, Any]:
 
 
 class DaskExecutor:
-    """Solve chunks on a Dask cluster, one future per chunk.
+    """Solve segments on a Dask cluster, one future per segment.
 
     **Arguments:**
 
@@ -272,50 +276,62 @@ class DaskExecutor:
         worker: `session.solve_segment`); yield their rows as they complete.
 
         At most `IN_FLIGHT_PER_THREAD` tasks per worker thread are outstanding, so the
-        client holds a bounded part of a sweep of any size. A segment whose workers kept
-        dying (Dask's `KilledWorker`) is solved again in halves, down to the member,
-        which then gets status `solver_failed`.
+        client holds a bounded part of a sweep of any size. A segment whose worker died
+        under it (Dask's `KilledWorker`) is a suspect, but so is every task that shared
+        that worker: suspects are solved again once nothing else runs, one at a time, and
+        one that still kills its worker alone is halved, down to the member, which then
+        gets status `solver_failed`.
         """
+        import collections
+
         from .executors import failed
         from .session import solve_segment
 
         token = uuid.uuid4().hex  # keys unique per call: sweeps may share a scheduler
         source = iter(segments)
         counter = 0
-        waiting: dict[str, Any] = {}
+        waiting: dict[str, tuple[Any, bool]] = {}  # key → (segment, solved alone)
+        suspects: collections.deque = collections.deque()
         completed = as_completed(loop=self.client.loop)
+        threads = max(1, sum(w["nthreads"] for w in self.client.scheduler_info(
+            n_workers=-1)["workers"].values()))  # fmt: skip
 
-        def submit(segment):
+        def submit(segment, alone: bool = False):
             nonlocal counter
             key = f"segment-{counter}-{token}"
             counter += 1
-            waiting[key] = segment
+            waiting[key] = (segment, alone)
             completed.add(self.client.submit(solve_segment, spec, segment, pure=False, key=key))
 
-        threads = max(1, sum(w["nthreads"] for w in self.client.scheduler_info(
-            n_workers=-1)["workers"].values()))  # fmt: skip
-        for _ in range(IN_FLIGHT_PER_THREAD * threads):
-            segment = next(source, None)
-            if segment is None:
-                break
-            submit(segment)
+        def refill():
+            if suspects:  # one at a time, once the others are done
+                if not waiting:
+                    submit(suspects.popleft(), alone=True)
+                return
+            while len(waiting) < IN_FLIGHT_PER_THREAD * threads:
+                segment = next(source, None)
+                if segment is None:
+                    return
+                submit(segment)
+
+        refill()
         try:
             for future in completed:
-                segment = waiting.pop(future.key)
+                segment, alone = waiting.pop(future.key)
                 try:
                     rows = self._result(future, future.key)
                 except ChunkLostError:
-                    if len(segment) == 1:
+                    if not alone:
+                        suspects.append(segment)
+                    elif len(segment) == 1:
                         yield failed(spec, segment)
                     else:
                         half = np.arange(len(segment)) < len(segment) // 2
-                        submit(segment.take(half))
-                        submit(segment.take(~half))
+                        suspects.extendleft([segment.take(~half), segment.take(half)])
+                    refill()
                     continue
                 yield rows
-                nxt = next(source, None)
-                if nxt is not None:
-                    submit(nxt)
+                refill()
         finally:
             if waiting and not self._closed:
                 self.client.cancel([f for f in self.client.futures.values()

@@ -20,7 +20,7 @@ from . import queue as queue_mod
 from . import sampling
 from .assemble import assemble
 from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
-from .executors import Executor, make_executor
+from .executors import Executor, InProcess
 from .provenance import provenance
 from .session import Rows, SessionSpec
 from .size import check_size
@@ -129,6 +129,20 @@ def _stuck(store: SweepStore, config: SweepConfig, members: int) -> np.ndarray:
     return stuck & ~store.done(members, "retry")
 
 
+def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | None = None):
+    """In this process (0 workers), local worker processes, or a Dask cluster
+    (`tcp://HOST:PORT`, `local:N`) when `scheduler` is given."""
+    if scheduler is not None:
+        from .dask_executor import DaskExecutor  # distributed costs ~0.5 s to import
+
+        return DaskExecutor(scheduler, cache_dir=cache_dir)
+    if workers == 0:
+        return InProcess()
+    from .workers import WorkerPool
+
+    return WorkerPool(workers, cache_dir)
+
+
 def run_sweep(
     config: SweepConfig,
     out_dir: str | Path,
@@ -228,6 +242,11 @@ def run_sweep(
             **provenance(),
         }
         sens = config.sensitivity
+        # A table too large for memory is a partitioned dataset, and table is None.
+        notes = run["notes"] = []
+        if table is None and (plots or (sens is not None and sens.global_method)):
+            notes.append(f"the table is a partitioned dataset ({where}), too large to load "
+                         "here at once: no plots and no global indices were made")  # fmt: skip
         if sens is not None and sens.global_method and table is not None:
             from ..studies.global_sensitivity import analyse
 

@@ -23,7 +23,12 @@ FAILURES_BEFORE_ISOLATION = 2
 MAX_ERRORS_IN_A_ROW = 3  # a solve that fails whatever it is given is not the members' fault
 
 
-@dataclasses.dataclass
+class SweepFailed(RuntimeError):
+    """The sweep cannot go on (workers keep dying, or the solve keeps failing); the
+    members finished so far are saved, and `--resume` continues."""
+
+
+@dataclasses.dataclass(frozen=True)
 class Segment:
     """Members to solve: their ids and the values of the varied parameters."""
 
@@ -53,8 +58,10 @@ class Ledger:
     def __init__(self):
         self.held: dict[Any, dict[int, tuple[Segment, int]]] = collections.defaultdict(dict)
         self.failures: collections.Counter = collections.Counter()
+        self.largest = 1  # the largest segment given: what a solve takes at once
 
     def give(self, holder, segment: Segment) -> None:
+        self.largest = max(self.largest, len(segment))
         for i, m in enumerate(segment.member.tolist()):
             self.held[holder][m] = (segment, i)
 
@@ -69,11 +76,12 @@ class Ledger:
     def holds(self, holder) -> bool:
         return bool(self.held.get(holder))
 
-    def fail(self, holder) -> tuple[Segment | None, Segment | None]:
-        """The members `holder` lost: (to solve again as usual, to solve alone)."""
+    def fail(self, holder) -> tuple[list[Segment], Segment | None]:
+        """The members `holder` lost: (segments to solve again as usual, each no larger
+        than those given; the members to solve alone, one at a time)."""
         lost = self.held.pop(holder, {})
         if not lost:
-            return None, None
+            return [], None
         members = np.fromiter(lost, np.int64, len(lost))
         first = next(iter(lost.values()))[0]
         values = {k: np.asarray([lost[m][0].values[k][lost[m][1]] for m in members.tolist()])
@@ -83,8 +91,10 @@ class Ledger:
             self.failures[m] += 1
         alone = np.asarray([self.failures[m] >= FAILURES_BEFORE_ISOLATION
                             for m in members.tolist()], bool)  # fmt: skip
-        again = segment.take(~alone) if (~alone).any() else None
-        return again, (segment.take(alone) if alone.any() else None)
+        again = segment.take(~alone)
+        parts = [again.take(np.arange(len(again)) // self.largest == k)
+                 for k in range(-(-len(again) // self.largest))]  # fmt: skip
+        return parts, (segment.take(alone) if alone.any() else None)
 
 
 class InProcess:
@@ -114,10 +124,10 @@ class InProcess:
             except Exception as exc:
                 errors += 1
                 if errors >= MAX_ERRORS_IN_A_ROW:
-                    raise RuntimeError(f"the solve failed {errors} times in a row, last: "
+                    raise SweepFailed(f"the solve failed {errors} times in a row, last: "
                                        f"{type(exc).__name__}: {exc}") from exc  # fmt: skip
                 again, lone = ledger.fail("here")
-                pending.extend(s for s in (again,) if s is not None)
+                pending.extend(again)
                 alone.extend(s for s in (lone,) if s is not None)
                 session = self._session(spec, fresh=True)
                 continue
@@ -154,17 +164,3 @@ def solve_alone(session: Session, spec: SessionSpec, segment: Segment) -> Rows:
     except Exception:  # noqa: BLE001 - failed alone: this member's own status
         return failed(spec, segment)
     return rows.take_values(segment)
-
-
-def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | None = None):
-    """In this process (0 workers), local worker processes, or a Dask cluster
-    (`tcp://HOST:PORT`, `local:N`) when `scheduler` is given."""
-    if scheduler is not None:
-        from .dask_executor import DaskExecutor  # distributed costs ~0.5 s to import
-
-        return DaskExecutor(scheduler, cache_dir=cache_dir)
-    if workers == 0:
-        return InProcess()
-    from .workers import WorkerPool
-
-    return WorkerPool(workers, cache_dir)

@@ -104,6 +104,22 @@ def failed_rows(spec: SessionSpec, member: np.ndarray, status: Status = Status.S
     return Rows(columns)
 
 
+def _undefined_as_nan(spec: SessionSpec, columns: dict[str, np.ndarray]) -> dict:
+    """A derivative of a metric that is NaN (not reached: a gate, a plateau past the end
+    of the stroke) is NaN too, not the zero tangent that the solve's `where` gives it."""
+    if spec.sensitivity is None:
+        return columns
+    from ..solver.columns import derivative_name
+
+    metrics, wrt = spec.sensitivity
+    for m in metrics:
+        undefined = np.isnan(np.asarray(columns[m], dtype=np.float64))
+        for p in wrt:
+            name = derivative_name(m, p)
+            columns[name] = np.where(undefined, np.nan, columns[name])
+    return columns
+
+
 def _typed(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The table's dtypes: settled bool, status int8, num_steps int64, the rest float64."""
     out = {}
@@ -186,7 +202,8 @@ class Session:
         )  # fmt: skip
         out = {"member": ids}
         out.update(zip(self.columns, values, strict=True))
-        return Rows(_typed(out), slot_steps=int(iterations) * self.spec.width,
+        return Rows(_typed(_undefined_as_nan(self.spec, out)),
+                    slot_steps=int(iterations) * self.spec.width,
                     member_steps=int(member_steps))  # fmt: skip
 
     def _chunks(self, columns, member) -> Rows:
@@ -205,30 +222,36 @@ class Session:
             part.update({k: np.asarray(v)[:count] for k, v in out.items()
                          if not k.startswith("e_")})  # fmt: skip
             steps = np.asarray(out["num_steps"])
-            parts.append(Rows(_typed(part), slot_steps=int(steps.max()) * size,
+            parts.append(Rows(_typed(_undefined_as_nan(self.spec, part)),
+                              slot_steps=int(steps.max()) * size,
                               member_steps=int(steps[:count].sum())))  # fmt: skip
         return Rows.concatenate(parts)
 
 
 # Fault injection for tests: "ID" kills (SIGKILL, as the OOM killer would) every process
-# about to solve member ID; "ID:FILE" only the first, which creates FILE.
+# about to solve member ID; "ID:FILE" only the first, which creates FILE. RAISE_ON_MEMBER
+# raises an exception there instead (a solve that fails without killing its process).
 KILL_ON_MEMBER = "LUGRE_JAX_TEST_KILL_ON_MEMBER"
+RAISE_ON_MEMBER = "LUGRE_JAX_TEST_RAISE_ON_MEMBER"
 
 
 def doom(member: np.ndarray) -> None:
-    """The fault injection of `KILL_ON_MEMBER`, for the members about to be solved."""
+    """The fault injections, for the members about to be solved."""
     import os
     import signal
 
-    doomed, _, marker = os.environ.get(KILL_ON_MEMBER, "-1").partition(":")
-    if int(doomed) not in member:
-        return
-    if marker:
-        try:
-            os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
-        except FileExistsError:
-            return
-    os.kill(os.getpid(), signal.SIGKILL)
+    for variable in (KILL_ON_MEMBER, RAISE_ON_MEMBER):
+        doomed, _, marker = os.environ.get(variable, "-1").partition(":")
+        if int(doomed) not in member:
+            continue
+        if marker:
+            try:
+                os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
+            except FileExistsError:
+                continue
+        if variable == KILL_ON_MEMBER:
+            os.kill(os.getpid(), signal.SIGKILL)
+        raise RuntimeError(f"{variable}: failing on member {doomed}")
 
 
 _local = threading.local()  # a worker's threads each need slots of their own

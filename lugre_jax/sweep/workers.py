@@ -28,12 +28,16 @@ from typing import Any
 import numpy as np
 
 from ..runtime import worker_environment
-from .executors import MAX_ERRORS_IN_A_ROW, Ledger, Segment, failed
+from .executors import MAX_ERRORS_IN_A_ROW, Ledger, Segment, SweepFailed, failed
 from .session import Rows, SessionSpec
 
 # A worker is given its next segment while it still solves the current one, so it never
 # waits for this process; more would let one worker hoard the end of the queue.
 AHEAD = 1
+# Each worker's slots take in a segment at once: the first worker ready would take every
+# member of a small sweep before the others are. So the first segments wait until every
+# worker is ready, or this long after the first one is.
+READY_WAIT = 5.0  # seconds
 MAX_RESPAWNS = 8  # per run: a machine that keeps killing workers is not worth fighting
 
 
@@ -42,9 +46,10 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
     """A worker process (its environment set at spawn: `runtime.worker_environment`).
 
     Requests: ("session", spec) → ("ready", index, where each compiled solve came from:
-    `compiled.origins`); ("solve", id, segment) → ("rows", id,
-    rows) or ("error", id, text); ("finish",) → ("finished", rows) or ("error", None, text);
-    ("stop",) ends it.
+    `compiled.origins`); ("solve", epoch, segment) → ("rows", epoch, rows) or ("error",
+    epoch, text); ("finish", epoch) → ("finished", epoch, rows) or ("error", epoch, text);
+    ("fresh",) → empty slots, then "ready"; ("stop",) ends it. The epoch lets the
+    coordinator drop the answers to requests sent before a "fresh".
     """
     # Ctrl-C goes to the coordinator, which stops the workers: a worker must not die
     # half-way through a reply. And a worker dies with its coordinator, whatever kills it.
@@ -83,7 +88,7 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
                     rows = solve_alone(Session(spec), spec, segment)
                 connection.send(("rows", ident, rows))
             elif kind == "finish":
-                connection.send(("finished", session.finish()))
+                connection.send(("finished", request[1], session.finish()))
             elif kind == "stop":
                 return
         except Exception as exc:  # noqa: BLE001 - reported; the coordinator decides
@@ -114,6 +119,7 @@ class _Worker:
         self.busy = 0.0  # seconds spent solving
         self.last = 0.0  # when its last rows came back, from the start of the run
         self.solves: dict[str, str] = {}  # its compiled solves: "traced", "file"...
+        self.epoch = 0  # raised at each "fresh": answers to earlier requests are dropped
 
     def send(self, message) -> None:
         """Send, unless the worker has died: its closed socket is seen by the next `wait`
@@ -177,17 +183,21 @@ class WorkerPool:
             worker.send(("session", spec))
         finished: set[int] = set()
         isolating: int | None = None
+        first_ready: float | None = None
+        holding = True  # the first segments wait for every worker (READY_WAIT)
 
         def feed(worker: _Worker):
+            if holding:
+                return
             while worker.ready and not worker.finishing and worker.in_flight <= AHEAD:
                 segment = pending.popleft() if pending else next(source, None)
                 if segment is None:
                     if worker.in_flight == 0:
                         worker.finishing = True
-                        worker.send(("finish",))
+                        worker.send(("finish", worker.epoch))
                     return
                 ledger.give(worker.index, segment)
-                worker.send(("solve", None, segment))
+                worker.send(("solve", worker.epoch, segment))
                 worker.in_flight += 1
 
         while len(finished) < len(self.workers) or alone or isolating is not None:
@@ -199,12 +209,22 @@ class WorkerPool:
                 if len(segment) > 1:
                     alone.appendleft(segment.take(np.arange(len(segment)) > 0))
                 ledger.give(worker.index, member)
-                worker.send(("alone", None, member))
+                worker.send(("alone", worker.epoch, member))
                 worker.in_flight += 1
                 isolating = worker.index
                 continue
+            if holding and first_ready is not None and (
+                all(w.ready for w in self.workers.values())
+                or time.perf_counter() - first_ready > READY_WAIT
+            ):
+                holding = False
+                for worker in self.workers.values():
+                    feed(worker)
             live = {w.connection: w for w in self.workers.values()}
-            for handle in multiprocessing.connection.wait(list(live)):
+            timeout = None
+            if holding and first_ready is not None:
+                timeout = max(0.0, READY_WAIT - (time.perf_counter() - first_ready))
+            for handle in multiprocessing.connection.wait(list(live), timeout):
                 worker = live[handle]
                 try:
                     message = worker.connection.recv()
@@ -213,19 +233,22 @@ class WorkerPool:
                 if message is None:
                     again, lone = ledger.fail(worker.index)
                     if isolating == worker.index:  # it died alone: its member's own status
-                        yield failed(spec, lone if lone is not None else again)
+                        yield failed(spec, lone if lone is not None else again[0])
                         isolating = None
                     else:
-                        pending.extend(s for s in (again,) if s is not None)
+                        pending.extend(again)
                         alone.extend(s for s in (lone,) if s is not None)
                     finished.discard(worker.index)
                     replacement = self._replace(worker)
                     replacement.send(("session", spec))
                     continue
                 kind = message[0]
+                if kind in ("rows", "finished", "error") and message[1] != worker.epoch:
+                    continue  # an answer from before a "fresh": its members went elsewhere
                 if kind == "ready":
                     worker.ready = True
                     worker.solves = message[2]
+                    first_ready = time.perf_counter() if first_ready is None else first_ready
                     self.ready_seconds.append(time.perf_counter() - worker.started)
                     feed(worker)
                 elif kind == "rows":
@@ -240,12 +263,12 @@ class WorkerPool:
                     feed(worker)
                 elif kind == "finished":
                     worker.errors = 0
-                    rows = message[1]
+                    rows = message[2]
                     self._account(worker, rows, started)
                     ledger.returned(worker.index, rows)
                     yield rows
-                    again, lone = ledger.fail(worker.index)  # nothing should be left
-                    pending.extend(s for s in (again,) if s is not None)
+                    again, _ = ledger.fail(worker.index)  # nothing should be left
+                    pending.extend(again)
                     if pending:
                         worker.finishing = False
                         feed(worker)
@@ -254,19 +277,21 @@ class WorkerPool:
                 elif kind == "error":
                     worker.errors += 1
                     if worker.errors >= MAX_ERRORS_IN_A_ROW:
-                        raise RuntimeError(
+                        raise SweepFailed(
                             f"worker {worker.index} failed {worker.errors} times in a row, "
-                            f"last: {message[2]}; the finished members are saved"
+                            f"last: {message[2]}"
                         )
-                    # The worker's slots are suspect: start them empty, solve its members again.
+                    # The worker's slots are suspect: start them empty, solve its members
+                    # again; what it answers to the requests sent before is dropped.
                     worker.in_flight = 0
                     worker.finishing = False
+                    worker.epoch += 1
                     again, lone = ledger.fail(worker.index)
                     if isolating == worker.index:
-                        yield failed(spec, lone if lone is not None else again)
+                        yield failed(spec, lone if lone is not None else again[0])
                         isolating = None
                     else:
-                        pending.extend(s for s in (again,) if s is not None)
+                        pending.extend(again)
                         alone.extend(s for s in (lone,) if s is not None)
                     finished.discard(worker.index)
                     worker.ready = False
@@ -290,9 +315,9 @@ class WorkerPool:
         worker.process.kill()
         worker.process.wait(timeout=10)
         if self.respawned >= MAX_RESPAWNS:
-            raise RuntimeError(
+            raise SweepFailed(
                 f"{self.respawned} worker processes died during this sweep "
-                "(out of memory?); stopping. The finished members are saved: --resume continues"
+                "(out of memory?)"
             )
         self.respawned += 1
         return self._spawn()
