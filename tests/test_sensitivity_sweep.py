@@ -157,3 +157,29 @@ def test_global_needs_power_of_two_and_sobol(tmp_path, capsys):
     path.write_text(GLOBAL.replace('method = "sobol"', 'method = "random"'))
     assert cli.main(["sweep", str(path), "--out", str(tmp_path / "o2")]) == 2
     assert "needs method = 'sobol'" in capsys.readouterr().err
+
+
+def test_derivatives_of_an_undefined_metric_are_nan(tmp_path):
+    # A heavy load through a wide throttle ends its stroke before t1: no plateau, so no
+    # derivative of it either (NaN, not the zero tangent of the solve's `where`), while
+    # its peak and its neighbours' plateaus keep finite derivatives.
+    (tmp_path / "members.csv").write_text(
+        "m,C,E,sigma0\n70,0.30e-6,4e8,1e6\n120,0.45e-6,4e8,1e6\n60,0.30e-6,1e9,1e5\n"
+    )
+    (tmp_path / "s.toml").write_text(
+        '[sweep]\nmethod = "table"\nfile = "members.csv"\n'
+        "[simulation]\nt1 = 3.0\n[execution]\nworkers = 0\n"
+        '[sensitivity]\nmetrics = ["v_plateau", "v_peak"]\n'
+    )
+    config = load_config(tmp_path / "s.toml")
+    table = run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False).table
+    table = table.sort_values("m").reset_index(drop=True)
+    assert list(table["status"]) == ["ok", "ok", "end_of_stroke"]
+    stroke = table.loc[2]
+    assert np.isnan(stroke["v_plateau"])
+    for name in ("m", "C", "E", "sigma0"):
+        assert np.isnan(stroke[f"d_v_plateau_d_{name}"])
+        assert np.isnan(stroke[f"e_v_plateau_{name}"])
+        assert np.isfinite(stroke[f"d_v_peak_d_{name}"])
+        assert table.loc[:1, f"d_v_plateau_d_{name}"].notna().all()
+    assert stroke["d_v_peak_d_m"] > 0  # a heavier load peaks faster
