@@ -1,6 +1,7 @@
 """How much a second process adds on this machine: one process alone against two at once.
 
     .venv/bin/python -m benchmarks.core_scaling [--members 1024] [--rounds 3] [--quick]
+        [--out results/bench/core_scaling.json]
 
 For the engine (a sweep worker's solve: the slot loop of 256 slots at the sweep defaults,
 warm, `lugre_jax.bench.solvers.engine`) and for the CVODES peer (rtol 1e-7), each round
@@ -24,8 +25,11 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+from lugre_jax.sweep.provenance import provenance
 
 
 def _engine_rate(n: int) -> float:
@@ -74,6 +78,7 @@ def main(argv=None) -> int:
     parser.add_argument("--members", type=int, default=1024)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--quick", action="store_true", help="64 members, 1 round")
+    parser.add_argument("--out", type=Path, help="also write the summary and rounds here (JSON)")
     parser.add_argument("--child", choices=["engine", "cvodes"], help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.quick:
@@ -82,6 +87,7 @@ def main(argv=None) -> int:
         print(_engine_rate(args.members) if args.child == "engine" else _cvodes_rate(args.members))
         return 0
     results = {w: {"alone": [], "each_of_two": [], "scaling": []} for w in ("engine", "cvodes")}
+    rounds = []
     for _ in range(args.rounds):
         for which in ("engine", "cvodes"):
             (alone,) = _rates(which, args.members, [1])
@@ -90,11 +96,15 @@ def main(argv=None) -> int:
             r["alone"].append(alone)
             r["each_of_two"].append(float(np.mean(two)))
             r["scaling"].append(sum(two) / alone)
-            print(json.dumps({"solver": which, "alone": alone, "two": two}), flush=True)
+            rounds.append({"solver": which, "alone": alone, "two": two})
+            print(json.dumps(rounds[-1]), flush=True)
     summary = {w: {k: float(np.median(v)) for k, v in r.items()} for w, r in results.items()}
     summary["members"] = args.members
     summary["load_average"] = os.getloadavg()
     print(json.dumps(summary, indent=1))
+    if args.out is not None:
+        args.out.write_text(json.dumps({"summary": summary, "rounds": rounds, **provenance()},
+                                       indent=1) + "\n")  # fmt: skip
     return 0
 
 

@@ -15,7 +15,9 @@ Each round runs every runner in turn (so that a change of the machine's load wei
 all), each first *cold*: a fresh, empty compilation cache (`LUGRE_JAX_CACHE`), for
 `dask:N` a fresh cluster on it, so the first sweep traces and compiles; then *warm*: the
 same sweep again on that cache (`pool:2`, `local:2`: fresh worker processes that load the
-compiled solve; `dask:N`: the same running cluster). Reported, medians over rounds: the
+compiled solve; `dask:N`: the same running cluster); and for `dask:N`, *fresh*: a new
+cluster of N workers on that warm cache, its first sweep (what a user's new cluster pays
+when the machines' caches hold the solve already). Reported, medians over rounds: the
 process's wall seconds and members / wall second; from run.json, `members_per_second` (of
 the solve), `segment_seconds_median` and `seconds` (setup, solve, assemble, total).
 
@@ -52,6 +54,7 @@ class Cluster:
 
     def __init__(self, root: Path, workers: int, cache: Path):
         self.root, self.procs = root, []
+        root.mkdir(parents=True, exist_ok=True)
         env = dict(os.environ, LUGRE_JAX_CACHE=str(cache))
         file = root / "scheduler.json"
         command = [DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
@@ -141,6 +144,11 @@ def cold_and_warm(runner: str, config: Path, root: Path, tasks: int) -> dict:
             out["scheduler"] = cluster.overhead(tasks)
         finally:
             cluster.close()
+        cluster = Cluster(work / "fresh-cluster", int(count), cache)
+        try:
+            out["fresh"] = sweep(config, work / "fresh", cache, ["--scheduler", cluster.address])
+        finally:
+            cluster.close()
     else:
         flags = ["--workers", count] if kind == "pool" else ["--scheduler", runner]
         for state in ("cold", "warm"):
@@ -152,7 +160,7 @@ def cold_and_warm(runner: str, config: Path, root: Path, tasks: int) -> dict:
 def summary(rounds: list[dict]) -> dict:
     """Medians over rounds of every figure, per state (and of the scheduler's cost)."""
     out = {}
-    for state in ("cold", "warm", "scheduler"):
+    for state in ("cold", "warm", "fresh", "scheduler"):
         runs = [r[state] for r in rounds if state in r]
         if runs:
             out[state] = {k: (statistics.median(r[k] for r in runs) if k != "seconds" else
@@ -166,7 +174,9 @@ def print_table(results: dict, members: int) -> None:
               "setup s", "solve s", "total s")  # fmt: skip
     lines = [header]
     for runner, r in results.items():
-        for state in ("cold", "warm"):
+        for state in ("cold", "warm", "fresh"):
+            if state not in r:
+                continue
             s = r[state]
             parts = (f"{s['seconds'][k]:.1f}" for k in ("setup", "solve", "total"))
             lines.append((runner, state, f"{s['wall_s']:.1f}", f"{s['members_per_wall_s']:.0f}",

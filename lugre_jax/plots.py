@@ -12,10 +12,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def _save(fig, path: str | Path) -> Path:
+def _save(fig, path: str | Path, *, tight: bool = True) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    if tight:  # measures every label's extent: ~0.3 s for a figure of six panels
+        fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -114,7 +115,10 @@ def sweep_figure(table, varied, path: str | Path, *, log_names=(), sensitivity=N
     for ax in flat[panels:]:
         ax.set_visible(False)
     fig.suptitle(f"plateau velocity of {len(ok):,} ok members of {len(table):,}")
-    return _save(fig, path)
+    # Fixed margins, not tight_layout: this figure is on the path of every sweep.
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.1 if rows > 1 else 0.17,
+                        top=0.9 if rows > 1 else 0.82, wspace=0.32, hspace=0.42)  # fmt: skip
+    return _save(fig, path, tight=False)
 
 
 def tornado(summary, path: str | Path, *, title: str) -> Path:

@@ -16,6 +16,8 @@ repeat) of every section that checks every peer ran and gave finite errors.
 
 from __future__ import annotations
 
+import datetime
+import importlib
 import json
 import os
 from pathlib import Path
@@ -29,32 +31,40 @@ SECTIONS = ("endtoend", "startup", "solvers")
 
 def run_bench(out_dir: str | Path, *, quick: bool = False, readme: str | Path | None = None,
               sections: tuple[str, ...] | None = None) -> dict:  # fmt: skip
-    """Run the `sections` (default: all) and write DIR/bench.json, bench.md and plots."""
+    """Run the `sections` (default: all) and write DIR/bench.json, bench.md and plots.
+
+    Some sections only: the other sections of DIR/bench.json (a full run's) are kept."""
     from ..sweep.provenance import provenance
 
     sections = SECTIONS if sections is None else sections
     unknown = set(sections) - set(SECTIONS)
     if unknown:
         raise ValueError(f"unknown bench sections {sorted(unknown)}; choose from {SECTIONS}")
-    result = {"t1": T1, "quick": quick, "sections": list(sections)}
-    cpu_before = _cpu_times()
-    if "endtoend" in sections:
-        from .endtoend import endtoend_rows
-
-        result["endtoend"] = endtoend_rows(quick)
-    if "startup" in sections:
-        from .startup import startup_rows
-
-        result["startup"] = startup_rows(quick)
-    if "solvers" in sections:
-        from .solvers import solver_rows
-
-        result["solvers"] = solver_rows(quick)
-    result.update(load_average=os.getloadavg(), cpu_steal_fraction=_steal(cpu_before),
-                  **provenance())  # fmt: skip
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bench.json").write_text(json.dumps(result, indent=2) + "\n")
+    path = out / "bench.json"
+    # Rerunning some sections of a full run keeps the others (each says when it ran).
+    result = {}
+    if not quick and set(sections) != set(SECTIONS) and path.exists():
+        result = json.loads(path.read_text())
+        if result.get("quick"):
+            result = {}
+    result.update(t1=T1, quick=quick)
+    result["sections"] = [s for s in SECTIONS if s in result or s in sections]
+    runners = {"endtoend": ".endtoend:endtoend_rows", "startup": ".startup:startup_rows",
+               "solvers": ".solvers:solver_rows"}  # fmt: skip
+    for section in sections:
+        cpu_before = _cpu_times()
+        module, name = runners[section].split(":")
+        rows = getattr(importlib.import_module(module, __name__), name)
+        result[section] = rows(quick)
+        ran = {"finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+               "load_average": os.getloadavg(), "cpu_steal_fraction": _steal(cpu_before)}
+        result.setdefault("ran", {})[section] = ran
+        # Written after each section: a section that fails loses only itself.
+        result.update(load_average=ran["load_average"],
+                      cpu_steal_fraction=ran["cpu_steal_fraction"], **provenance())
+        path.write_text(json.dumps(result, indent=2) + "\n")
     render(out, readme)
     return result
 

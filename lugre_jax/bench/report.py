@@ -106,6 +106,13 @@ def markdown(result: dict) -> str:
     solvers = result.get("solvers")
     if solvers:
         lines += ["", *solver_lines(solvers)]
+    ran = result.get("ran", {})
+    if ran:
+        lines += ["", "Sections finished at (UTC; load average, CPU steal): " + "; ".join(
+            f"{name} {r['finished']} ({r['load_average'][0]:.2f}"
+            + ("" if r.get("cpu_steal_fraction") is None
+               else f", {100 * r['cpu_steal_fraction']:.1f} %") + ")"
+            for name, r in ran.items())]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

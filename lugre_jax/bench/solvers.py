@@ -171,7 +171,7 @@ def sensitivity_rows(members, default, slots) -> dict:
         out[f"{batching}_columns"] = sens()[2]
     a, b = out.pop("slots_columns"), out.pop("chunks_columns")
     out["max_elasticity_difference"] = float(max(
-        np.nanmax(np.abs((a[f"d_v_plateau_d_{p}"] - b[f"d_v_plateau_d_{p}"]) * a[p]
+        np.nanmax(np.abs((a[f"d_v_plateau_d_{p}"] - b[f"d_v_plateau_d_{p}"]) * members[p]
                          / a["v_plateau"])) for p in SENSITIVITY[1]))  # fmt: skip
     print(json.dumps({"sensitivity": out}), flush=True)
     return out

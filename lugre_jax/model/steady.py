@@ -12,7 +12,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optimistix as optx
 
 from .params import Params
 
@@ -52,6 +51,8 @@ def steady_state(
     (optimistix's implicit adjoint). Members whose load cannot overcome Coulomb friction
     have no sliding state: `converged` is False and the values are NaN.
     """
+    import optimistix as optx  # here: a process that loads the exported solve never needs it
+
     p = params
     drive = (p.m0 + p.m) * p.g - p.Fc
     # Upper bound on the root: all of the drive taken by the throttle (g ≥ Fc, σ2·v ≥ 0).

@@ -8,7 +8,7 @@ linearization point, chord iteration and convergence test as diffrax's `Kvaerno3
 `VeryChord`) is written out: three implicit stages, each exactly two chord iterations,
 no inner loop at all. Measured (2026-12-12, chunks of 256, alternating): trace + compile
 9.4-9.7 s against 15.4-17.0 s (fresh processes); a batch step with the sweep's metrics
-0.6-0.85× the cost, but sporadic rejections raise the lockstep (README, item 13): the
+0.6-0.85× the cost, but sporadic rejections raise the lockstep: the
 sweep's solve of the bench's 1024 members ran 1.00-1.05× as fast.
 
 The one difference from diffrax: where two chord iterations have not converged, diffrax

@@ -178,23 +178,26 @@ def _state_size(structure: Structure) -> int:
 
 
 def empty_slots(layout: Layout) -> Slots:
-    """Every slot idle (the parameters are Table 1's, so idle lanes compute finite values)."""
+    """Every slot idle (the parameters are Table 1's, so idle lanes compute finite values).
+
+    NumPy arrays: made eagerly with `jnp`, each would be a small XLA computation that a
+    fresh worker compiles or fetches from the cache before its first call."""
     w, structure = layout.width, layout.structure
     table1 = np.asarray([float(v) for v in Params().as_dict().values()])
     clock = np.zeros((4, w))
     clock[_T_NEXT] = 1e-6
     clock[_INV] = 1.0
-    zeros = lambda rows: jnp.zeros((rows, w))  # noqa: E731
+    zeros = lambda rows: np.zeros((rows, w))  # noqa: E731
     return Slots(
-        params=jnp.asarray(np.repeat(table1[:, None], w, axis=1)),
-        clock=jnp.asarray(clock),
+        params=np.repeat(table1[:, None], w, axis=1),
+        clock=clock,
         state=zeros(4 + _state_size(structure)),
         last=zeros(POINT),
         tracks=zeros(_tracks(structure.n_gates).size),
         flags=zeros(_flags(structure.n_gates).size),
-        counts=jnp.zeros((3, w), jnp.int32),
-        member=jnp.full(w, -1, jnp.int64),
-        history=jnp.zeros((2, w, structure.max_steps)),
+        counts=np.zeros((3, w), np.int32),
+        member=np.full(w, -1, np.int64),
+        history=np.zeros((2, w, structure.max_steps)),
     )
 
 
@@ -213,7 +216,7 @@ def make_queue(columns: dict[str, np.ndarray], member: np.ndarray, layout: Layou
             params[i, n:] = values[-1]
     ids = np.full(q, -1, np.int64)
     ids[:n] = member
-    return Queue(jnp.asarray(params), jnp.asarray(ids), jnp.asarray(n, jnp.int64))
+    return Queue(params, ids, np.asarray(n, np.int64))
 
 
 def _params(matrix) -> Params:
@@ -606,7 +609,7 @@ def with_tangents(run, layout: Layout):
 def zero_tangents(slots: Slots, layout: Layout) -> dict:
     """Tangents of a loop state with no member in it, one per `wrt` parameter."""
     count = len(layout.sensitivity[1])
-    return {name: jnp.zeros((count, *getattr(slots, name).shape))
+    return {name: np.zeros((count, *getattr(slots, name).shape))
             for name in _differentiable(layout)}  # fmt: skip
 
 

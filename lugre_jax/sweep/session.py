@@ -195,11 +195,13 @@ class Session:
             self.slots, self.tangents, finished = self.solve_fn(
                 self.slots, self.tangents, queue, self.numbers, drain
             )
-        count = int(finished.count)
-        values, ids, iterations, member_steps = jax.device_get(
-            (finished.values[:, :count], finished.member[:count], finished.iterations,
+        # Fetched whole and cut here: a slice of a device array by the count would be an
+        # XLA computation of a new shape, compiled at (nearly) every call.
+        values, ids, count, iterations, member_steps = jax.device_get(
+            (finished.values, finished.member, finished.count, finished.iterations,
              finished.member_steps)
         )  # fmt: skip
+        values, ids = values[:, : int(count)], ids[: int(count)]
         out = {"member": ids}
         out.update(zip(self.columns, values, strict=True))
         return Rows(_typed(_undefined_as_nan(self.spec, out)),

@@ -90,7 +90,11 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
             elif kind == "finish":
                 connection.send(("finished", request[1], session.finish()))
             elif kind == "stop":
-                return
+                # Everything it owes is sent: skip the interpreter's teardown (JAX's and
+                # XLA's take ~0.5 s, which the sweep would wait for).
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(0)
         except Exception as exc:  # noqa: BLE001 - reported; the coordinator decides
             connection.send(("error", request[1] if len(request) > 1 else None,
                              f"{type(exc).__name__}: {exc}"))  # fmt: skip
