@@ -129,9 +129,11 @@ def _stuck(store: SweepStore, config: SweepConfig, members: int) -> np.ndarray:
     return stuck & ~store.done(members, "retry")
 
 
-def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | None = None):
+def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | None = None,
+                  spec: SessionSpec | None = None):  # fmt: skip
     """In this process (0 workers), local worker processes, or a Dask cluster
-    (`tcp://HOST:PORT`, `local:N`) when `scheduler` is given."""
+    (`tcp://HOST:PORT`, `local:N`) when `scheduler` is given. Local workers given `spec`
+    load its solve at once."""
     if scheduler is not None:
         from .dask_executor import DaskExecutor  # distributed costs ~0.5 s to import
 
@@ -140,7 +142,7 @@ def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | N
         return InProcess()
     from .workers import WorkerPool
 
-    return WorkerPool(workers, cache_dir)
+    return WorkerPool(workers, cache_dir, spec=spec)
 
 
 def run_sweep(
@@ -167,9 +169,11 @@ def run_sweep(
     store = SweepStore(out_dir)
     store.check(sha, members, resume=resume)
     own_executor = executor is None
+    spec = session_spec(config)
     # Started now: the workers import JAX and load the compiled solve while this process
     # generates and checks the members.
-    executor = make_executor(config.execution.workers) if own_executor else executor
+    if own_executor:
+        executor = make_executor(config.execution.workers, spec=spec)
     try:
         sampling.check(config)
         store.lock()
@@ -182,7 +186,6 @@ def run_sweep(
         done = store.done(members)
         already = int(done.sum())
         base = config.base_values()
-        spec = session_spec(config)
         stats = _Stats()
         bar = _Progress(members, already, progress)
         setup_seconds = time.perf_counter() - t0

@@ -124,6 +124,12 @@ class _Worker:
         self.last = 0.0  # when its last rows came back, from the start of the run
         self.solves: dict[str, str] = {}  # its compiled solves: "traced", "file"...
         self.epoch = 0  # raised at each "fresh": answers to earlier requests are dropped
+        self.spec: SessionSpec | None = None  # the session it was last asked to open
+
+    def open(self, spec: SessionSpec) -> None:
+        """Ask it to load `spec`'s compiled solve; it answers "ready"."""
+        self.ready, self.spec = False, spec
+        self.send(("session", spec))
 
     def send(self, message) -> None:
         """Send, unless the worker has died: its closed socket is seen by the next `wait`
@@ -136,12 +142,15 @@ class _Worker:
 
 
 class WorkerPool:
-    """`workers` local worker processes, started now (see the module docstring)."""
+    """`workers` local worker processes, started now (see the module docstring); given
+    `spec`, they load its compiled solve as soon as they have imported JAX, while the
+    caller is still preparing the members."""
 
-    def __init__(self, workers: int, cache_dir: str | None = None, *, pin: bool = True):
+    def __init__(self, workers: int, cache_dir: str | None = None, *, pin: bool = True,
+                 spec: SessionSpec | None = None):  # fmt: skip
         if workers < 1:
             raise ValueError(f"a worker pool needs at least 1 worker, got {workers}")
-        self.size, self.cache_dir, self.pin = workers, cache_dir, pin
+        self.size, self.cache_dir, self.pin, self.spec = workers, cache_dir, pin, spec
         self.cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         self.workers: dict[int, _Worker] = {}
         self.respawned = 0
@@ -170,6 +179,8 @@ class WorkerPool:
         connection = multiprocessing.connection.Connection(ours.detach())
         worker = _Worker(index, process, connection)
         self.workers[index] = worker
+        if self.spec is not None:
+            worker.open(self.spec)
         return worker
 
     def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]:
@@ -181,10 +192,12 @@ class WorkerPool:
         source = iter(segments)
         # A solve not compiled on this machine yet is compiled by the first worker to ask
         # for it while the others wait for it (`compiled.exported`), then load it.
+        self.spec = spec  # what a replacement worker opens
         for worker in self.workers.values():
-            worker.ready = worker.finishing = False
+            worker.finishing = False
             worker.in_flight = 0
-            worker.send(("session", spec))
+            if worker.spec != spec:  # not opened at spawn (or by the previous run)
+                worker.open(spec)
         finished: set[int] = set()
         isolating: int | None = None
         first_ready: float | None = None
@@ -243,8 +256,7 @@ class WorkerPool:
                         pending.extend(again)
                         alone.extend(s for s in (lone,) if s is not None)
                     finished.discard(worker.index)
-                    replacement = self._replace(worker)
-                    replacement.send(("session", spec))
+                    self._replace(worker)  # it opens `spec`
                     continue
                 kind = message[0]
                 if kind in ("rows", "finished", "error") and message[1] != worker.epoch:
