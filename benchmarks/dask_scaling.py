@@ -190,7 +190,7 @@ def print_table(results: dict, members: int) -> None:
         if "scheduler" in r:
             s = r["scheduler"]
             print(f"{runner}: {1e3 * s['seconds_per_task']:.2f} ms per no-op task "
-                  f"({s['tasks']} through Client.map), {1e3 * s['round_trip_s']:.1f} ms "
+                  f"({int(s['tasks'])} through Client.map), {1e3 * s['round_trip_s']:.1f} ms "
                   "a single task's round trip")  # fmt: skip
 
 
