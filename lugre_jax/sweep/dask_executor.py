@@ -225,7 +225,7 @@ class DaskExecutor:
             self._shut_down()
             raise SchedulerError(
                 f"the Dask scheduler at {scheduler} has no workers after {connect_timeout:g} s; "
-                f"start some with `dask worker {self.address}`"
+                f"start some with `lugre-jax worker {self.address}`"
             ) from None
         try:
             self.client.register_plugin(

@@ -76,12 +76,12 @@ class Ledger:
     def holds(self, holder) -> bool:
         return bool(self.held.get(holder))
 
-    def fail(self, holder) -> tuple[list[Segment], Segment | None]:
+    def fail(self, holder) -> tuple[list[Segment], list[Segment]]:
         """The members `holder` lost: (segments to solve again as usual, each no larger
-        than those given; the members to solve alone, one at a time)."""
+        than those given; [the members to solve alone, one at a time], or [])."""
         lost = self.held.pop(holder, {})
         if not lost:
-            return [], None
+            return [], []
         members = np.fromiter(lost, np.int64, len(lost))
         first = next(iter(lost.values()))[0]
         values = {k: np.asarray([lost[m][0].values[k][lost[m][1]] for m in members.tolist()])
@@ -94,7 +94,7 @@ class Ledger:
         again = segment.take(~alone)
         parts = [again.take(np.arange(len(again)) // self.largest == k)
                  for k in range(-(-len(again) // self.largest))]  # fmt: skip
-        return parts, (segment.take(alone) if alone.any() else None)
+        return parts, ([segment.take(alone)] if alone.any() else [])
 
 
 class InProcess:
@@ -128,7 +128,7 @@ class InProcess:
                                        f"{type(exc).__name__}: {exc}") from exc  # fmt: skip
                 again, lone = ledger.fail("here")
                 pending.extend(again)
-                alone.extend(s for s in (lone,) if s is not None)
+                alone.extend(lone)
                 session = self._session(spec, fresh=True)
                 continue
             errors = 0

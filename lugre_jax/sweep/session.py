@@ -23,8 +23,7 @@ import numpy as np
 from ..model.names import ALL_NAMES, DEFAULTS
 from ..solver.settings import SolverSettings
 from ..solver.status import Status
-
-BATCHING = ("slots", "chunks")
+from .config import BATCHING
 
 
 @dataclasses.dataclass(frozen=True)

@@ -217,6 +217,20 @@ class WorkerPool:
                 worker.send(("solve", worker.epoch, segment))
                 worker.in_flight += 1
 
+        def lost(worker: _Worker) -> Rows | None:
+            """`worker` lost what it held (it died, or its solve raised): its members go
+            back to the queue, those caught twice to be solved alone; a member that was
+            being solved alone gets its own failed row, returned."""
+            nonlocal isolating
+            again, lone = ledger.fail(worker.index)
+            finished.discard(worker.index)
+            if isolating == worker.index:
+                isolating = None
+                return failed(spec, (lone or again)[0])
+            pending.extend(again)
+            alone.extend(lone)
+            return None
+
         while len(finished) < len(self.workers) or alone or isolating is not None:
             if len(finished) == len(self.workers) and isolating is None and alone:
                 # Members caught in two failures: one at a time, alone, on a fresh worker.
@@ -248,14 +262,8 @@ class WorkerPool:
                 except (EOFError, OSError):  # the socket closed: the worker died
                     message = None
                 if message is None:
-                    again, lone = ledger.fail(worker.index)
-                    if isolating == worker.index:  # it died alone: its member's own status
-                        yield failed(spec, lone if lone is not None else again[0])
-                        isolating = None
-                    else:
-                        pending.extend(again)
-                        alone.extend(s for s in (lone,) if s is not None)
-                    finished.discard(worker.index)
+                    if (rows := lost(worker)) is not None:
+                        yield rows
                     self._replace(worker)  # it opens `spec`
                     continue
                 kind = message[0]
@@ -302,14 +310,8 @@ class WorkerPool:
                     worker.in_flight = 0
                     worker.finishing = False
                     worker.epoch += 1
-                    again, lone = ledger.fail(worker.index)
-                    if isolating == worker.index:
-                        yield failed(spec, lone if lone is not None else again[0])
-                        isolating = None
-                    else:
-                        pending.extend(again)
-                        alone.extend(s for s in (lone,) if s is not None)
-                    finished.discard(worker.index)
+                    if (rows := lost(worker)) is not None:
+                        yield rows
                     worker.ready = False
                     worker.send(("fresh",))
             # Members given back by a failure go to whoever is free.
