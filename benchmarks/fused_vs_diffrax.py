@@ -48,12 +48,12 @@ structure, numbers = settings.structure(), settings.numbers()
 spec = lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype)
 start = time.perf_counter()
 if path == "slots":
-    from lugre_jax.solver import slots
+    from lugre_jax.solver import slot_loop, slots
     layout = slots.Layout(structure, width=256)
     queue = slots.make_queue({}, np.zeros(0, np.int64), layout)
     example = (jax.tree.map(spec, slots.empty_slots(layout)), jax.tree.map(spec, queue),
                numbers.example(), jax.ShapeDtypeStruct((), jnp.bool_))
-    fn = slots.build(layout)
+    fn = slot_loop.build(layout)
 else:
     from lugre_jax.compiled import columns_example
     from lugre_jax.model.params import Params

@@ -14,6 +14,12 @@ the others then only load it. On a Dask cluster the exports are shared through i
 scheduler too (`share_exports`): one worker of the cluster traces a solve, every other
 one fetches it, and each machine compiles it once into its own cache.
 
+The executable compiled from an export is saved next to it as well (`jax.experimental.
+serialize_executable`), under a key of this machine's CPU and XLA flags: a process that
+finds it loads it (~0.2 s) instead of lowering the export again and looking it up in the
+persistent cache (~0.4 s, most of it importing what lowering needs), which is on the path
+of every sweep's start (each worker loads its solve before its first member).
+
 Where export is not possible (callbacks from equinox's runtime checks, which
 `EQX_ON_ERROR=nan` turns off; equinox reads it once, at import), the plain `jit` path is
 used.
@@ -54,9 +60,12 @@ def _export_dir() -> Path | None:
 
 
 def exportable() -> bool:
-    """Whether traces here can be exported: equinox was imported with EQX_ON_ERROR=nan."""
+    """Whether traces here can be exported: equinox was (or, not imported yet, will be)
+    imported with EQX_ON_ERROR=nan."""
     errors = sys.modules.get("equinox._config")
-    return getattr(errors, "EQX_ON_ERROR", None) == "nan" and _export_dir() is not None
+    setting = (getattr(errors, "EQX_ON_ERROR", None) if errors is not None
+               else os.environ.get("EQX_ON_ERROR"))  # fmt: skip
+    return setting == "nan" and _export_dir() is not None
 
 
 def _canonical(value):
@@ -124,7 +133,9 @@ class SharedExports(Protocol):
 
 
 _shared: SharedExports | None = None
-origins: dict[str, str] = {}  # export name → "traced", "file" (this machine) or "shared"
+# export name → "traced", "file" (this machine's export), "executable" (this machine's
+# compiled executable of it) or "shared" (a cluster's scheduler)
+origins: dict[str, str] = {}
 
 
 def share_exports(shared: SharedExports | None) -> None:
@@ -173,17 +184,96 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
         with _turn(path):
             if path.exists():
                 data = path.read_bytes()
-                origins.setdefault(path.name, "file")
+                origin = "file"
             else:
                 data = _trace_or_fetch(build, example, path)
-                tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-                tmp.write_bytes(data)
-                os.replace(tmp, path)
-            return _compiled(jax.export.deserialize(bytearray(data)), example)
+                _write(path, data)
+                origin = None  # set by `_trace_or_fetch`
+            traced = jax.export.deserialize(bytearray(data))
+            executable = _executable_path(path)
+            if origin == "file" and (loaded := _load_executable(executable, traced)):
+                origins.setdefault(path.name, "executable")
+                return loaded
+            if origin:
+                origins.setdefault(path.name, origin)
+            with _cache_hits() as hits:
+                compiled = _compiled(traced, example)
+            if not hits:  # one taken from XLA's cache serializes without its code
+                _save_executable(executable, compiled, traced)
+            return compiled
     except Exception:  # noqa: BLE001 - any export problem: fall back to tracing here
         if os.environ.get("LUGRE_JAX_DEBUG_EXPORT"):
             raise
         return jax.jit(build())
+
+
+def _write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+@functools.cache
+def _host_key() -> str:
+    """What a compiled executable depends on beyond its export: jaxlib, the XLA flags and
+    this CPU (XLA compiles for the host's instruction set: a cache directory shared by
+    other machines must not hand their executables to this one)."""
+    cpu = ""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("model name", "flags")):
+                cpu += line
+            if line.strip() == "":  # the first processor is enough
+                break
+    text = repr((importlib.metadata.version("jaxlib"), os.environ.get("XLA_FLAGS", ""),
+                 os.uname().machine, cpu))  # fmt: skip
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _executable_path(path: Path) -> Path:
+    return path.with_name(f"{path.stem}-{_host_key()}.xla")
+
+
+@contextlib.contextmanager
+def _cache_hits():
+    """A list that collects XLA's persistent-cache hits while the block runs."""
+    import jax
+
+    hits = []
+
+    def listen(event: str, **kwargs) -> None:
+        if event == "/jax/compilation_cache/cache_hits":
+            hits.append(event)
+
+    jax.monitoring.register_event_listener(listen)
+    try:
+        yield hits
+    finally:
+        jax.monitoring.unregister_event_listener(listen)
+
+
+def _load_executable(path: Path, traced):
+    """The executable saved at `path` (None: none, or not loadable here)."""
+    if not path.exists():
+        return None
+    from jax.experimental.serialize_executable import deserialize_and_load
+
+    try:
+        return deserialize_and_load(path.read_bytes(), traced.in_tree, traced.out_tree)
+    except Exception:  # noqa: BLE001 - a stale or damaged file: compile instead
+        return None
+
+
+def _save_executable(path: Path, compiled, traced) -> None:
+    """Save `compiled` for the next process (best effort: a cache, not a result)."""
+    from jax.experimental.serialize_executable import serialize
+
+    try:
+        payload, in_tree, out_tree = serialize(compiled)
+        if in_tree == traced.in_tree and out_tree == traced.out_tree:
+            _write(path, payload)
+    except Exception:  # noqa: BLE001 - e.g. a backend that cannot serialize
+        pass
 
 
 def _compiled(traced, example):

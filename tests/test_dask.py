@@ -188,7 +188,7 @@ def test_external_scheduler_matches_in_process(config, reference, cluster, tmp_p
     assert described["scheduler"] == address and described["cluster"] == "external"
     assert len(described["workers"]) == 2 and described["worker_problems"] == {}
     origins = [o for solves in described["solves"].values() for o in solves.values()
-               if o != "file"]  # fmt: skip
+               if o not in ("file", "executable")]  # fmt: skip
     assert sorted(origins) == ["shared", "traced"], described["solves"]
 
 

@@ -116,5 +116,5 @@ def test_a_sweep_after_a_new_t1_compiles_nothing(tmp_path, monkeypatch):
         (worker,) = run["executor"]["per_worker"].values()
         runs.append((files, set(worker["solves"].values())))
     (first_files, first), (second_files, second) = runs
-    assert first == {"traced"} and second == {"file"}
+    assert first == {"traced"} and second == {"executable"}
     assert first_files and second_files == first_files

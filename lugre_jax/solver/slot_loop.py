@@ -1,0 +1,448 @@
+"""The slot loop, traced: `build` (the loop of a `slots.Layout`) and `with_tangents` (its
+forward-mode derivatives). See `slots.py` for what the loop does and for its state; this
+module is imported only where the loop is traced (a worker loads the compiled loop,
+`slots.solver`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from equinox import internal as eqxi
+
+from ..model import cylinder, friction
+from ..model.params import ALL_NAMES, Params
+from . import metrics as metrics_mod
+from .columns import metric_names
+from .settings import Numbers, SolverSettings, Structure
+from .slots import (
+    ACCEPTED,
+    DONE,
+    FIRST_STEP,
+    IDLE,
+    INV,
+    NEED_HISTORY,
+    NEED_TRACKS,
+    PHASE,
+    RUNNING,
+    STEPS,
+    T_NEXT,
+    T_PREV,
+    Finished,
+    Layout,
+    Queue,
+    Slots,
+    differentiable_fields,
+    empty_slots,
+    flag_rows,
+    track_rows,
+)
+from .status import Status
+
+_V, _P2 = 2, 4  # rows of v and p2 in a point
+
+
+class SolverState:
+    """The solver's state (a pytree, e.g. FSAL's f) as rows of float64, and back."""
+
+    def __init__(self, structure: Structure):
+        from .solve import make_solver, term
+
+        numbers = SolverSettings().numbers()
+        solver, vector_field = make_solver(structure, numbers), term(friction.get("lugre"))
+        zero = jnp.zeros(())
+        shapes = jax.eval_shape(
+            lambda p: solver.init(vector_field, zero, zero + 1e-3, (zero,) * 4, p), Params()
+        )
+        leaves, self.tree = jax.tree.flatten(shapes)
+        self.dtypes = [leaf.dtype for leaf in leaves]
+        self.size = len(leaves)
+
+    def pack(self, state) -> tuple:
+        return tuple(jnp.asarray(leaf, jnp.float64) for leaf in jax.tree.leaves(state))
+
+    def unpack(self, rows):
+        leaves = [jnp.asarray(rows[i]).astype(dtype) for i, dtype in enumerate(self.dtypes)]
+        return jax.tree.unflatten(self.tree, leaves)
+
+
+def _params(matrix, delta: dict | None = None) -> Params:
+    """The parameters in the rows of `matrix`, plus `delta` (name → scalar) where given."""
+    delta = delta or {}
+    return Params(**{name: matrix[i] + delta[name] if name in delta else matrix[i]
+                     for i, name in enumerate(ALL_NAMES)})  # fmt: skip
+
+
+def _interpolant(s, y0, y1, k0, k1):
+    """diffrax's ThirdOrderHermitePolynomialInterpolation at s ∈ [0, 1] of the step (k: the
+    derivatives times the step), in its own (Horner) form."""
+    a = k0 + k1 + 2 * y0 - 2 * y1
+    b = -2 * k0 - k1 - 3 * y0 + 3 * y1
+    return ((a * s + b) * s + k0) * s + y0
+
+
+def _interpolant_slope(s, y0, y1, k0, k1):
+    a = k0 + k1 + 2 * y0 - 2 * y1
+    b = -2 * k0 - k1 - 3 * y0 + 3 * y1
+    return (3 * a * s + 2 * b) * s + k0
+
+
+def _newton(s, x0, x1, k0, k1, limit):
+    value = _interpolant(s, x0, x1, k0, k1) - limit
+    slope = _interpolant_slope(s, x0, x1, k0, k1)
+    return jnp.clip(s - metrics_mod.safe_div(value, slope), 0.0, 1.0)
+
+
+@jax.custom_jvp
+def _event_root(x0, x1, k0, k1, limit):
+    """s ∈ [0, 1] where the step's interpolant of x reaches `limit`: Newton from the end
+    of the step, as diffrax's event root find (8 iterations from a bracketed start)."""
+    s = jnp.ones_like(x0)
+    for _ in range(8):
+        s = _newton(s, x0, x1, k0, k1, limit)
+    return s
+
+
+@_event_root.defjvp
+def _event_root_jvp(primals, tangents):
+    # The implicit function theorem (F(s; θ) = x(s) − limit = 0 ⇒ ds = −dF/F'), not the
+    # iterations' derivatives, which would cost 8 times as much.
+    s = _event_root(*primals)
+    _, d_value = jax.jvp(lambda *a: _interpolant(s, *a[:4]) - a[4], primals, tangents)
+    slope = _interpolant_slope(s, *primals[:4])
+    return s, jnp.where((s > 0) & (s < 1), -metrics_mod.safe_div(d_value, slope), 0.0)
+
+
+def build(layout: Layout):
+    """The loop of `layout`: a pure function (slots, queue, numbers, drain, delta) →
+    (slots, finished). `delta` (name → scalar, for some names): added to every slot's
+    parameters; zeros, the point where `with_tangents` differentiates (the parameters it
+    leaves out have no tangent at all, so their derivatives are never computed)."""
+    from .solve import make_controller, make_solver, term
+
+    structure = layout.structure
+    model = friction.get(structure.friction)
+    vector_field = term(model)
+    solver_state = SolverState(structure)
+    assert 4 + solver_state.size == empty_slots(layout).state.shape[0]
+    tracks, flags = track_rows(structure.n_gates), flag_rows(structure.n_gates)
+    levels = 2 * structure.n_gates
+    width, lanes, max_steps = layout.width, layout.lanes, structure.max_steps
+    wanted = () if layout.sensitivity is None else layout.sensitivity[0]
+    forward = layout.sensitivity is not None
+    track_tangents = any(m in NEED_TRACKS or m.startswith(("t_gate", "v_gate")) for m in wanted)
+    history_tangents = any(m in NEED_HISTORY for m in wanted)
+
+    def prepare(p: Params, numbers: Numbers):
+        """The first step's end and the solver's state at rest of one member (y0 = 0)."""
+        solver, controller = make_solver(structure, numbers), make_controller(numbers)
+        zero = jnp.zeros(())
+        y0 = (zero,) * 4
+        t_next, _ = controller.init(vector_field, zero, numbers.t1, y0, FIRST_STEP, p,
+                                    solver.func, solver.error_order(vector_field))  # fmt: skip
+        t_next = jnp.minimum(t_next, numbers.t1)
+        return t_next, solver_state.pack(solver.init(vector_field, zero, t_next, y0, p))
+
+    def attempt(t_prev, t_next, inv, y, state, p: Params, numbers: Numbers):
+        """One attempted step of one member: diffrax's step and its controller's verdict.
+
+        Arguments and results are tuples of scalars (rows of the slots' state under
+        `vmap`), not stacked vectors: batched, those would be (W, n) arrays to transpose.
+        """
+        solver = make_solver(structure, numbers, forward=forward)
+        controller = make_controller(numbers)
+        y1, y_error, dense, state1, _ = solver.step(vector_field, t_prev, t_next, y, p,
+                                                    solver_state.unpack(state), False)  # fmt: skip
+        y_error = jax.tree.map(lambda e: jnp.where(jnp.isnan(e), jnp.inf, e), y_error)
+        keep, t_prev_new, t_next_new, _, (inv0, inv1, _), _ = controller.adapt_step_size(
+            t_prev, t_next, y, y1, p, y_error, solver.error_order(vector_field), (*inv, False)
+        )
+        # The physical state at both ends of the step and its derivatives times the step:
+        # the cubic Hermite interpolant of diffrax's Kvaerno solvers (dense output).
+        scale = cylinder.state_scale(p)
+        k = dense["k"]
+        ends = tuple(tuple(c * scale[i] for c in (y[i], y1[i], k[i][0], k[i][-1]))
+                     for i in range(4))  # fmt: skip
+        ends = jax.lax.optimization_barrier(ends)  # stacked below: computed once, not per row
+        return (keep, t_prev_new, t_next_new, (inv0, inv1), tuple(y1),
+                solver_state.pack(state1), ends)  # fmt: skip
+
+    attempt_all = jax.vmap(attempt, in_axes=(0, 0, 0, 0, 0, 0, None))
+
+    def step(slots: Slots, p: Params, numbers: Numbers, t1_floor) -> Slots:
+        """One attempted step in every busy slot, and the online update of its metrics.
+
+        Written for all slots at once (arrays of shape (W,) and (rows, W)): only diffrax's
+        step and controller are `vmap`-ed, so XLA sees plain elementwise code here.
+        """
+        t1 = numbers.t1
+        clock, counts = slots.clock, slots.counts
+        running = counts[PHASE] == RUNNING
+        t_prev, t_next = clock[T_PREV], clock[T_NEXT]
+        keep, t_prev_new, t_next_new, inv, y1, state1, ends = attempt_all(
+            t_prev, t_next, tuple(clock[INV]), tuple(slots.state[:4]),
+            tuple(slots.state[4:]), p, numbers,
+        )  # fmt: skip
+        keep = keep & running
+        # diffeqsolve's book-keeping: never past t1; within 100 ULP of it, onto it.
+        t_prev_new = jnp.minimum(t_prev_new, t1)
+        clipped = jnp.where(keep, t1, t_prev_new + 0.5 * (t1 - t_prev_new))
+        t_next_new = jnp.where(t_next_new > t1_floor, clipped, t_next_new)
+        ends = jnp.stack([jnp.stack(e) for e in ends])  # (x v z p2, y0 y1 k0 k1, W)
+
+        # The end of the stroke on this step: the root of x(t) − limit on the interpolant.
+        limit = numbers.stop_fraction * cylinder.stroke(p)
+        x0, x1 = ends[0, 0], ends[0, 1]
+        crossed = keep & (x0 - limit <= 0) & (x1 - limit > 0)
+        s = _event_root(*ends[0], limit)
+        t_event = t_prev + s * (t_next - t_prev)
+        y_point = jnp.where(crossed, _interpolant(s, *(ends[:, j] for j in range(4))),
+                            ends[:, 1])  # fmt: skip
+        t_point = jnp.where(crossed, t_event, t_next)
+        # Materialized once: XLA would otherwise fuse the root find into each consumer
+        # below and repeat it for every element of theirs (measured: 2× a step's cost).
+        point = jax.lax.optimization_barrier(jnp.concatenate([t_point[None], y_point]))
+        t_point, y_point = point[0], point[1:]
+
+        # Online metrics, on the accepted point.
+        last, tr, fl = slots.last, slots.tracks, slots.flags
+        new_tracks, new_flags = {}, {}
+        for tag, c in (("v", _V), ("p", _P2)):
+            top, after, wait = tr[tracks[tag + "_top"]], tr[tracks[tag + "_after"]], fl[
+                flags[tag + "_wait"]][0]
+            higher = keep & (point[c] > top[c])
+            first_after = keep & ~higher & (wait > 0)
+            new_tracks[tag + "_top"] = jnp.where(higher, point, top)
+            new_tracks[tag + "_before"] = jnp.where(higher, last, tr[tracks[tag + "_before"]])
+            new_tracks[tag + "_after"] = jnp.where(higher | first_after, point, after)
+            new_flags[tag + "_wait"] = jnp.where(higher, 1.0, jnp.where(first_after, 0.0, wait))
+        level = numbers.gates.reshape(-1, 1)
+        crossed_gate = fl[flags["crossed"]]
+        first = keep & (crossed_gate == 0) & (y_point[0] >= level) & (level > 0)
+        bracket = jnp.stack([last[0], last[1], last[2], t_point, y_point[0], y_point[1]])
+        gates = tr[tracks["gates"]].reshape(levels, 6, width)
+        new_tracks["gates"] = jnp.where(first[:, None], bracket, gates).reshape(-1, width)
+        new_flags["crossed"] = jnp.where(first, 1.0, crossed_gate)
+        v_point = y_point[1]
+        tail = keep & (t_point >= metrics_mod.SETTLED_TAIL * t1)
+        tail_max, tail_min = fl[flags["tail_max"]][0], fl[flags["tail_min"]][0]
+        new_flags["tail_max"] = jnp.where(tail, jnp.maximum(tail_max, v_point), tail_max)
+        new_flags["tail_min"] = jnp.where(tail, jnp.minimum(tail_min, v_point), tail_min)
+        finite = jnp.all(jnp.isfinite(point), axis=0)
+        nonfinite = jnp.where(keep & ~finite, 1.0, fl[flags["nonfinite"]][0])
+        new_flags["nonfinite"] = nonfinite
+
+        steps = counts[STEPS] + running
+        accepted = counts[ACCEPTED] + keep
+        t_prev_new = jnp.where(crossed, t_event, t_prev_new)
+        done_ok = running & (t_prev_new >= t1)
+        done_budget = running & ~done_ok & ~crossed & (steps >= max_steps)
+        status = jnp.select(
+            [crossed, done_budget, nonfinite > 0],
+            [Status.END_OF_STROKE, Status.MAX_STEPS, Status.NONFINITE],
+            default=Status.OK,
+        )
+        ending = crossed | done_ok | done_budget
+        new_flags["status"] = jnp.where(ending, status.astype(jnp.float64),
+                                        fl[flags["status"]][0])  # fmt: skip
+        if not track_tangents:
+            new_tracks = jax.lax.stop_gradient(new_tracks)
+        # The point's column in the history (max_steps: none, dropped by the scatter).
+        column = jnp.where(keep, accepted - 1, max_steps)
+        recorded = jnp.stack([t_point, v_point])
+        if not history_tangents:
+            recorded = jax.lax.stop_gradient(recorded)
+        return Slots(
+            params=slots.params,
+            clock=jnp.concatenate([jnp.stack([jnp.where(running, t_prev_new, t_prev),
+                                              jnp.where(running, t_next_new, t_next)]),
+                                   jnp.where(running, jnp.stack(inv), clock[INV])]),
+            state=jnp.where(keep, jnp.stack(y1 + state1), slots.state),
+            last=jnp.where(keep, point, last),
+            tracks=jnp.concatenate([new_tracks[name] for name in tracks.rows]),
+            flags=jnp.concatenate([jnp.atleast_2d(new_flags[name]) for name in flags.rows]),
+            counts=jnp.stack([jnp.where(ending, DONE, counts[PHASE]), steps,
+                              accepted]).astype(jnp.int32),
+            member=slots.member,
+            history=slots.history.at[:, jnp.arange(width), column].set(recorded, mode="drop"),
+        )  # fmt: skip
+
+    def finalize_lanes(slots: Slots, index, delta, numbers: Numbers):
+        """The metrics of the ended members in the slots `index` (lanes: the last axis):
+        rows in the order of `output_columns`, without the derivatives."""
+        take = lambda m: m[:, index]  # noqa: E731
+        p = _params(take(slots.params), delta)
+        last, tr, fl, counts = (take(m) for m in (slots.last, slots.tracks, slots.flags,
+                                                   slots.counts))  # fmt: skip
+        status = fl[flags["status"]][0].astype(jnp.int32)
+        t_end, y_end = last[0], tuple(last[1:])
+        v_end = y_end[1]
+        # t_settle over the points 0 (rest), 1..accepted, the later columns held at the end.
+        real = jnp.arange(max_steps + 1) <= counts[ACCEPTED][:, None]
+        rest = jnp.zeros((lanes, 1))
+        history_t, history_v = slots.history[0, index], slots.history[1, index]
+        ts = jnp.where(real, jnp.concatenate([rest, history_t], axis=1), t_end[:, None])
+        vs = jnp.where(real, jnp.concatenate([rest, history_v], axis=1), v_end[:, None])
+
+        def peak(tag, c):
+            top, before, after = (tr[tracks[tag + part]] for part in ("_top", "_before", "_after"))
+            rate = lambda q: cylinder.rates(tuple(q[1:]), p, model)[c - 1]  # noqa: E731
+            use_after = metrics_mod.peak_interval(rate(top), top[0] > 0)
+            lo = jnp.where(use_after, top, before)
+            hi = jnp.where(use_after, after, top)
+            return metrics_mod.refined_peak(lo[0], lo[c], rate(lo), hi[0], hi[c], rate(hi),
+                                            top[c])  # fmt: skip
+
+        v_peak, t_peak = peak("v", _V)
+        p2_peak, _ = peak("p", _P2)
+        bracket = jnp.moveaxis(tr[tracks["gates"]].reshape(levels, 6, lanes), 1, 0)
+        level = numbers.gates.reshape(-1, 1)
+        crossings = jnp.where(fl[flags["crossed"]] > 0,
+                              metrics_mod.crossing_time(*bracket, level), jnp.nan)  # fmt: skip
+        out = metrics_mod.outputs(
+            status, t_end, y_end, p, model,
+            is_settled=metrics_mod.settled(fl[flags["tail_max"]][0], fl[flags["tail_min"]][0],
+                                           v_end),
+            v_peak=v_peak, t_peak=t_peak, p2_peak=p2_peak,
+            t_settle=jax.vmap(metrics_mod.settle_time)(ts, vs, v_end),
+            gate_times=[(crossings[2 * i], crossings[2 * i + 1])
+                        for i in range(structure.n_gates)],
+            gates=numbers.gates,
+        )  # fmt: skip
+        out["status"] = status
+        out["num_steps"] = counts[STEPS]
+        return jnp.stack([jnp.asarray(out[name], dtype=jnp.float64) for name in out])
+
+    def finalize(slots: Slots, finished: Finished, delta, numbers: Numbers):
+        """Write up to `lanes` ended members to `finished`; their slots become idle."""
+        done = slots.counts[PHASE] == DONE
+        (index,) = jnp.nonzero(done, size=lanes, fill_value=0)
+        valid = jnp.arange(lanes) < jnp.sum(done)
+        values = finalize_lanes(slots, index, delta, numbers)
+        position = jnp.where(valid, finished.count + jnp.cumsum(valid) - 1,
+                             finished.member.shape[0])  # fmt: skip
+        freed = jnp.zeros(width, bool).at[index].max(valid)
+        finished = finished._replace(
+            values=finished.values.at[:, position].set(values, mode="drop"),
+            member=finished.member.at[position].set(slots.member[index], mode="drop"),
+            count=finished.count + jnp.sum(valid),
+        )
+        counts = slots.counts.at[PHASE].set(jnp.where(freed, IDLE, slots.counts[PHASE]))
+        return slots._replace(counts=counts), finished
+
+    fresh_flags = np.zeros((flags.size, 1))
+    fresh_flags[flags["tail_max"]] = -np.inf
+    fresh_flags[flags["tail_min"]] = np.inf
+
+    def load(slots: Slots, queue: Queue, prepared, loaded):
+        """Fill the idle slots with the next members of the queue."""
+        idle = slots.counts[PHASE] == IDLE
+        index = loaded + jnp.cumsum(idle) - 1
+        take = idle & (index < queue.length)
+        index = jnp.clip(index, 0, queue.member.shape[0] - 1)
+        t_next, state = prepared
+        zeros = lambda rows: jnp.zeros((rows, width))  # noqa: E731
+        clock = jnp.concatenate([zeros(1), t_next[None, index], jnp.ones((2, width))])
+        start = jnp.concatenate([zeros(4), state[:, index]])
+        counts = jnp.zeros((3, width), jnp.int32).at[PHASE].set(RUNNING)
+        slots = Slots(
+            params=jnp.where(take, queue.params[:, index], slots.params),
+            clock=jnp.where(take, clock, slots.clock),
+            state=jnp.where(take, start, slots.state),
+            last=jnp.where(take, 0.0, slots.last),
+            tracks=jnp.where(take, 0.0, slots.tracks),
+            flags=jnp.where(take, fresh_flags, slots.flags),
+            counts=jnp.where(take, counts, slots.counts),
+            member=jnp.where(take, queue.member[index], slots.member),
+            history=slots.history,
+        )
+        return slots, loaded + jnp.sum(take)
+
+    def run(slots: Slots, queue: Queue, numbers: Numbers, drain, delta=None):
+        delta = {} if delta is None else delta
+        queue_p = _params(queue.params, delta)
+        t_next, state = jax.vmap(prepare, in_axes=(0, None), out_axes=(0, 0))(queue_p, numbers)
+        prepared = (t_next, jnp.stack(state))
+        t1_floor = numbers.t1
+        for _ in range(100):  # diffeqsolve rounds a step end within 100 ULP of t1 onto t1
+            t1_floor = eqxi.prevbefore(t1_floor)
+        size = queue.member.shape[0] + width
+        rows = len(metric_names(structure)) + 2
+        finished = Finished(
+            values=jnp.full((rows, size), jnp.nan), member=jnp.full(size, -1, jnp.int64),
+            count=jnp.zeros((), jnp.int64), iterations=jnp.zeros((), jnp.int64),
+            member_steps=jnp.zeros((), jnp.int64),
+        )  # fmt: skip
+
+        def body(carry):
+            slots, finished, loaded = carry
+
+            def inner(_, carry):
+                slots, busy = carry
+                busy = busy + jnp.sum(slots.counts[PHASE] == RUNNING)
+                p = _params(slots.params, delta)
+                return step(slots, p, numbers, t1_floor), busy
+
+            slots, busy = jax.lax.fori_loop(0, layout.inner, inner,
+                                            (slots, jnp.zeros((), jnp.int64)))  # fmt: skip
+            slots, finished = finalize(slots, finished, delta, numbers)
+            slots, loaded = load(slots, queue, prepared, loaded)
+            finished = finished._replace(iterations=finished.iterations + layout.inner,
+                                         member_steps=finished.member_steps + busy)  # fmt: skip
+            return slots, finished, loaded
+
+        def more(carry):
+            slots, _, loaded = carry
+            return (loaded < queue.length) | (drain & jnp.any(slots.counts[PHASE] != IDLE))
+
+        slots, loaded = load(slots, queue, prepared, jnp.zeros((), jnp.int64))
+        slots, finished, _ = jax.lax.while_loop(more, body, (slots, finished, loaded))
+        return slots, finished
+
+    return run
+
+
+def with_tangents(run, layout: Layout):
+    """`run` with forward-mode derivatives of the requested metrics with respect to each
+    member's own `wrt` parameters, pushed through the same loop (`jax.jvp`, batched over
+    the parameters). Members do not interact (a slot's arithmetic is its own), so one
+    tangent direction per parameter, the same for every slot, serves every member at once;
+    it enters as the tangent of `delta`, so no slot carries the parameters' tangents.
+
+    The slots' tangents (`zero_tangents` to start) are part of the state between calls.
+    Call it as `fn(slots, tangents, queue, numbers, drain)` → (slots, tangents, finished),
+    the derivative rows appended to `finished.values` (see `output_columns`).
+    """
+    metrics, wrt = layout.sensitivity
+    names = metric_names(layout.structure) + ("status", "num_steps")
+    rows = np.asarray([names.index(m) for m in metrics])
+    # One direction per parameter of `wrt`, over those parameters only: the others get
+    # no tangent (not a zero one), so no derivative with respect to them is computed
+    # (measured: ... per direction).
+    basis = {name: np.eye(len(wrt))[j] for j, name in enumerate(wrt)}
+    origin = {name: np.zeros(()) for name in wrt}
+    fields = differentiable_fields(layout)
+
+    def fn(slots: Slots, tangents, queue: Queue, numbers: Numbers, drain):
+        def primal(floats, delta):
+            state, finished = run(slots._replace(**floats), queue, numbers, drain, delta)
+            out = {name: getattr(state, name) for name in fields}
+            return (out, finished.values[rows]), (state, finished)
+
+        def one_direction(state_tangent, direction):
+            floats = {name: getattr(slots, name) for name in fields}
+            _, (state_out, values_out), aux = jax.jvp(
+                primal, (floats, origin), (state_tangent, direction), has_aux=True
+            )
+            return aux, state_out, values_out
+
+        one_each = jax.vmap(one_direction, out_axes=(None, 0, 0))
+        aux, tangents, derivatives = one_each(tangents, basis)
+        state, finished = aux
+        # (wrt, metrics, size) → rows in the order (metric, parameter) of `output_columns`.
+        derivatives = jnp.swapaxes(derivatives, 0, 1).reshape(len(rows) * len(wrt), -1)
+        values = jnp.concatenate([finished.values, derivatives])
+        return state, tangents, finished._replace(values=values)
+
+    return fn
