@@ -23,12 +23,12 @@ from distributed import Client, KilledWorker, LocalCluster, WorkerPlugin, as_com
 from distributed.core import rpc
 
 from ..runtime import worker_environment
-from .executors import SweepFailed
+from .executors import IN_FLIGHT, SweepFailed
 
 _TCP = re.compile(r"tcp://(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\[\]]+):(?P<port>\d{1,5})")
 _LOCAL = re.compile(r"local:(?P<workers>\d+)")
 _PLUGIN_NAME = "lugre-jax-runtime"
-IN_FLIGHT_PER_THREAD = 2
+IN_FLIGHT_PER_THREAD = IN_FLIGHT
 
 
 class SchedulerError(Exception):

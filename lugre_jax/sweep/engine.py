@@ -20,7 +20,7 @@ from . import queue as queue_mod
 from . import sampling
 from .assemble import assemble
 from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
-from .executors import Executor, InProcess
+from .executors import IN_FLIGHT, Executor, InProcess
 from .provenance import provenance
 from .session import Rows, SessionSpec
 from .size import check_size
@@ -196,7 +196,7 @@ def run_sweep(
             segments = queue_mod.segments(blocks, base, spec.segment,
                                           order=config.execution.order, skip=done,
                                           total=members - already,
-                                          workers=_workers(executor))  # fmt: skip
+                                          holders=IN_FLIGHT * _workers(executor))  # fmt: skip
             _solve_pass(executor, spec, segments, store, "main", bar, stats)
             # Second pass: members that ran out of steps, with a larger budget, in a narrow
             # loop, so that a stuck member never holds the wide one up for long.

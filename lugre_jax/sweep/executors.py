@@ -42,6 +42,11 @@ class Segment:
         return Segment(self.member[mask], {k: v[mask] for k, v in self.values.items()})
 
 
+# Segments a worker (a Dask worker's thread) holds at once: the one it solves and the next,
+# so that it never waits for the coordinator between two.
+IN_FLIGHT = 2
+
+
 class Executor(Protocol):
     def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]: ...
 

@@ -28,12 +28,12 @@ from typing import Any
 import numpy as np
 
 from ..runtime import worker_environment
-from .executors import MAX_ERRORS_IN_A_ROW, Ledger, Segment, SweepFailed, failed
+from .executors import IN_FLIGHT, MAX_ERRORS_IN_A_ROW, Ledger, Segment, SweepFailed, failed
 from .session import Rows, SessionSpec
 
 # A worker is given its next segment while it still solves the current one, so it never
 # waits for this process; more would let one worker hoard the end of the queue.
-AHEAD = 1
+AHEAD = IN_FLIGHT - 1
 # Each worker's slots take in a segment at once: the first worker ready would take every
 # member of a small sweep before the others are. So the first segments wait until every
 # worker is ready, or this long after the first one is.
@@ -203,10 +203,12 @@ class WorkerPool:
         first_ready: float | None = None
         holding = True  # the first segments wait for every worker (READY_WAIT)
 
-        def feed(worker: _Worker):
+        def feed(worker: _Worker, most: int = IN_FLIGHT):
             if holding:
                 return
-            while worker.ready and not worker.finishing and worker.in_flight <= AHEAD:
+            for _ in range(most):
+                if not (worker.ready and not worker.finishing and worker.in_flight <= AHEAD):
+                    return
                 segment = pending.popleft() if pending else next(source, None)
                 if segment is None:
                     if worker.in_flight == 0:
@@ -249,8 +251,10 @@ class WorkerPool:
                 or time.perf_counter() - first_ready > READY_WAIT
             ):
                 holding = False
-                for worker in self.workers.values():
-                    feed(worker)
+                # One segment each in turn: the first segments are the most expensive.
+                for _ in range(IN_FLIGHT):
+                    for worker in self.workers.values():
+                        feed(worker, most=1)
             live = {w.connection: w for w in self.workers.values()}
             timeout = None
             if holding and first_ready is not None:
