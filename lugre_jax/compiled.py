@@ -18,7 +18,10 @@ The executable compiled from an export is saved next to it as well (`jax.experim
 serialize_executable`), under a key of this machine's CPU and XLA flags: a process that
 finds it loads it (~0.2 s) instead of lowering the export again and looking it up in the
 persistent cache (~0.4 s, most of it importing what lowering needs), which is on the path
-of every sweep's start (each worker loads its solve before its first member).
+of every sweep's start (each worker loads its solve before its first member). An
+executable that XLA's cache hands back serializes without its code, so where the export
+was compiled before but its executable was not saved (a cache from an earlier version),
+it is compiled once more, afresh, and saved.
 
 Where export is not possible (callbacks from equinox's runtime checks, which
 `EQX_ON_ERROR=nan` turns off; equinox reads it once, at import), the plain `jit` path is
@@ -198,8 +201,9 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
                 origins.setdefault(path.name, origin)
             with _cache_hits() as hits:
                 compiled = _compiled(traced, example)
-            if not hits:  # one taken from XLA's cache serializes without its code
-                _save_executable(executable, compiled, traced)
+            if hits:  # XLA's cached copy serializes without its code: compile it afresh
+                compiled = _compiled(traced, example, fresh=True)
+            _save_executable(executable, compiled, traced)
             return compiled
     except Exception:  # noqa: BLE001 - any export problem: fall back to tracing here
         if os.environ.get("LUGRE_JAX_DEBUG_EXPORT"):
@@ -276,12 +280,18 @@ def _save_executable(path: Path, compiled, traced) -> None:
         pass
 
 
-def _compiled(traced, example):
+# XLA's default, given explicitly: another key in XLA's persistent cache, so a compile with
+# it is a compile (an executable loaded from that cache serializes without its code).
+_FRESH = {"xla_cpu_enable_fast_math": False}
+
+
+def _compiled(traced, example, *, fresh: bool = False):
     """The executable of `traced`, compiled here under the lock: found in XLA's persistent
-    cache, or compiled once and cached there for the processes waiting on the lock."""
+    cache, or compiled once and cached there for the processes waiting on the lock;
+    `fresh`: compiled, whatever that cache holds."""
     import jax
 
-    return jax.jit(traced.call).lower(*example).compile()
+    return jax.jit(traced.call).lower(*example).compile(_FRESH if fresh else None)
 
 
 def columns_example(shape) -> dict:

@@ -7,6 +7,7 @@ import json
 
 import jax
 import numpy as np
+import pandas as pd
 import pytest
 
 from lugre_jax import Params, SolverSettings, sweep
@@ -96,14 +97,16 @@ def test_the_export_key_ignores_the_numbers():
 
 
 def test_a_sweep_after_a_new_t1_compiles_nothing(tmp_path, monkeypatch):
-    """A sweep in an empty cache compiles and exports its solve; the same sweep with
-    another t1 and rtol loads both and adds nothing to the cache."""
+    """A sweep in an empty cache compiles and exports its solve (and saves its compiled
+    executable); the same sweep with another t1 and rtol loads the executable and adds
+    nothing to the cache; and the first settings again give the first table exactly."""
     cache = tmp_path / "cache"
     monkeypatch.setenv("LUGRE_JAX_CACHE", str(cache))
     text = ('[sweep]\nmethod = "sobol"\nn = 16\n[params.m]\nlow = 40.0\nhigh = 120.0\n'
             "[simulation]\nt1 = {t1}\nrtol = {rtol}\n[execution]\nworkers = 1\n")  # fmt: skip
     runs = []
-    for i, (t1, rtol) in enumerate(((1.0, 1e-6), (0.7, 2e-6))):
+    tables = []
+    for i, (t1, rtol) in enumerate(((1.0, 1e-6), (0.7, 2e-6), (1.0, 1e-6))):
         config = tmp_path / f"sweep{i}.toml"
         config.write_text(text.format(t1=t1, rtol=rtol))
         result = sweep.run_sweep(sweep.load_config(config), tmp_path / f"out{i}",
@@ -115,6 +118,22 @@ def test_a_sweep_after_a_new_t1_compiles_nothing(tmp_path, monkeypatch):
         run = json.loads((tmp_path / f"out{i}" / "run.json").read_text())
         (worker,) = run["executor"]["per_worker"].values()
         runs.append((files, set(worker["solves"].values())))
-    (first_files, first), (second_files, second) = runs
-    assert first == {"traced"} and second == {"executable"}
-    assert first_files and second_files == first_files
+        tables.append(result.table)
+    (first_files, first), (second_files, second), (third_files, third) = runs
+    assert first == {"traced"} and second == third == {"executable"}
+    assert any(p.suffix == ".xla" for p in first_files)
+    assert first_files and second_files == first_files == third_files
+    pd.testing.assert_frame_equal(tables[2], tables[0])
+    # An export whose executable is gone (a cache from before executables were saved):
+    # compiled afresh once (XLA's cached copy serializes without its code), then loaded.
+    for p in cache.rglob("*.xla"):
+        p.unlink()
+    origins = []
+    for i in (3, 4):
+        result = sweep.run_sweep(sweep.load_config(tmp_path / "sweep0.toml"), tmp_path /
+                                 f"out{i}", progress=False, plots=False)  # fmt: skip
+        run = json.loads((tmp_path / f"out{i}" / "run.json").read_text())
+        (worker,) = run["executor"]["per_worker"].values()
+        origins.append(set(worker["solves"].values()))
+        pd.testing.assert_frame_equal(result.table, tables[0])
+    assert origins == [{"file"}, {"executable"}]
