@@ -253,15 +253,21 @@ def build(layout: Layout):
         recorded = jnp.stack([t_point, v_point])
         if not history_tangents:
             recorded = jax.lax.stop_gradient(recorded)
+        # The clock and the flags carry no tangents: the step times are not differentiated
+        # (a member's time of the end of its stroke is, through `last`), and the flags
+        # (the tail's extremes for `settled`, the status) have no derivatives. Otherwise
+        # the event time's tangent would flow into every later step size of the slot.
+        new_clock = jnp.concatenate([jnp.stack([jnp.where(running, t_prev_new, t_prev),
+                                                jnp.where(running, t_next_new, t_next)]),
+                                     jnp.where(running, jnp.stack(inv), clock[INV])])  # fmt: skip
+        new_flags = jnp.concatenate([jnp.atleast_2d(new_flags[name]) for name in flags.rows])
         return Slots(
             params=slots.params,
-            clock=jnp.concatenate([jnp.stack([jnp.where(running, t_prev_new, t_prev),
-                                              jnp.where(running, t_next_new, t_next)]),
-                                   jnp.where(running, jnp.stack(inv), clock[INV])]),
+            clock=jax.lax.stop_gradient(new_clock),
             state=jnp.where(keep, jnp.stack(y1 + state1), slots.state),
             last=jnp.where(keep, point, last),
             tracks=jnp.concatenate([new_tracks[name] for name in tracks.rows]),
-            flags=jnp.concatenate([jnp.atleast_2d(new_flags[name]) for name in flags.rows]),
+            flags=jax.lax.stop_gradient(new_flags),
             counts=jnp.stack([jnp.where(ending, DONE, counts[PHASE]), steps,
                               accepted]).astype(jnp.int32),
             member=slots.member,
