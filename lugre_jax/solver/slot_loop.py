@@ -365,7 +365,7 @@ def build(layout: Layout):
         )
         return slots, loaded + jnp.sum(take)
 
-    def run(slots: Slots, queue: Queue, numbers: Numbers, drain, delta=None):
+    def run(slots: Slots, queue: Queue, numbers: Numbers, drain, delta=None, values=None):
         delta = {} if delta is None else delta
         queue_p = _params(queue.params, delta)
         t_next, state = jax.vmap(prepare, in_axes=(0, None), out_axes=(0, 0))(queue_p, numbers)
@@ -374,9 +374,10 @@ def build(layout: Layout):
         for _ in range(100):  # diffeqsolve rounds a step end within 100 ULP of t1 onto t1
             t1_floor = eqxi.prevbefore(t1_floor)
         size = queue.member.shape[0] + width
-        rows = len(metric_names(structure)) + 2
+        if values is None:
+            values = blank_values(layout)
         finished = Finished(
-            values=jnp.full((rows, size), jnp.nan), member=jnp.full(size, -1, jnp.int64),
+            values=values, member=jnp.full(size, -1, jnp.int64),
             count=jnp.zeros((), jnp.int64), iterations=jnp.zeros((), jnp.int64),
             member_steps=jnp.zeros((), jnp.int64),
         )  # fmt: skip
@@ -409,6 +410,12 @@ def build(layout: Layout):
     return run
 
 
+def blank_values(layout: Layout) -> jax.Array:
+    """`Finished.values` before any member has finished: NaN."""
+    rows = len(metric_names(layout.structure)) + 2
+    return jnp.full((rows, layout.queue + layout.width), jnp.nan)
+
+
 def with_tangents(run, layout: Layout):
     """`run` with forward-mode derivatives of the requested metrics with respect to each
     member's own `wrt` parameters, pushed through the same loop (`jax.jvp`, batched over
@@ -424,27 +431,35 @@ def with_tangents(run, layout: Layout):
     names = metric_names(layout.structure) + ("status", "num_steps")
     rows = np.asarray([names.index(m) for m in metrics])
     # One direction per parameter of `wrt`, over those parameters only: the others get
-    # no tangent (not a zero one), so no derivative with respect to them is computed
-    # (measured: ... per direction).
+    # no tangent (not a zero one), so no derivative with respect to them is computed.
     basis = {name: np.eye(len(wrt))[j] for j, name in enumerate(wrt)}
     origin = {name: np.zeros(()) for name in wrt}
     fields = differentiable_fields(layout)
 
     def fn(slots: Slots, tangents, queue: Queue, numbers: Numbers, drain):
-        def primal(floats, delta):
-            state, finished = run(slots._replace(**floats), queue, numbers, drain, delta)
+        blank = blank_values(layout)
+
+        def primal(floats, values, delta):
+            state, finished = run(slots._replace(**floats), queue, numbers, drain, delta,
+                                  values)  # fmt: skip
             out = {name: getattr(state, name) for name in fields}
             return (out, finished.values[rows]), (state, finished)
 
-        def one_direction(state_tangent, direction):
+        def one_direction(state_tangent, values_tangent, direction):
             floats = {name: getattr(slots, name) for name in fields}
             _, (state_out, values_out), aux = jax.jvp(
-                primal, (floats, origin), (state_tangent, direction), has_aux=True
-            )
+                primal, (floats, blank, origin), (state_tangent, values_tangent, direction),
+                has_aux=True,
+            )  # fmt: skip
             return aux, state_out, values_out
 
+        # The finished members' values enter with a tangent already (zero, one per
+        # direction) rather than gaining one in the loop: JAX's fixed points over which
+        # carries have tangents, and which are batched, then take one trace of the loop
+        # body each instead of two (the trace of the four-parameter loop: 3.1 → 2.6-2.8 s).
+        zero = jnp.zeros((len(wrt), *blank.shape))
         one_each = jax.vmap(one_direction, out_axes=(None, 0, 0))
-        aux, tangents, derivatives = one_each(tangents, basis)
+        aux, tangents, derivatives = one_each(tangents, zero, basis)
         state, finished = aux
         # (wrt, metrics, size) → rows in the order (metric, parameter) of `output_columns`.
         derivatives = jnp.swapaxes(derivatives, 0, 1).reshape(len(rows) * len(wrt), -1)
