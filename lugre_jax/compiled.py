@@ -19,9 +19,10 @@ serialize_executable`), under a key of this machine's CPU and XLA flags: a proce
 finds it loads it (~0.2 s) instead of lowering the export again and looking it up in the
 persistent cache (~0.4 s, most of it importing what lowering needs), which is on the path
 of every sweep's start (each worker loads its solve before its first member). An
-executable that XLA's cache hands back serializes without its code, so where the export
-was compiled before but its executable was not saved (a cache from an earlier version),
-it is compiled once more, afresh, and saved.
+executable that XLA's persistent cache hands back serializes without its code, so only
+one that XLA compiled is saved: each export is compiled under a module name of its own
+(never found in that cache under another export's name), and an export whose executable
+file is gone is compiled once more under another key.
 
 Where export is not possible (callbacks from equinox's runtime checks, which
 `EQX_ON_ERROR=nan` turns off; equinox reads it once, at import), the plain `jit` path is
@@ -200,10 +201,12 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
             if origin:
                 origins.setdefault(path.name, origin)
             with _cache_hits() as hits:
-                compiled = _compiled(traced, example)
+                compiled = _compiled(traced, example, path.stem)
             if hits:  # XLA's cached copy serializes without its code: compile it afresh
-                compiled = _compiled(traced, example, fresh=True)
-            _save_executable(executable, compiled, traced)
+                with _cache_hits() as hits:
+                    compiled = _compiled(traced, example, path.stem, fresh=True)
+            if not hits:
+                _save_executable(executable, compiled, traced)
             return compiled
     except Exception:  # noqa: BLE001 - any export problem: fall back to tracing here
         if os.environ.get("LUGRE_JAX_DEBUG_EXPORT"):
@@ -280,18 +283,27 @@ def _save_executable(path: Path, compiled, traced) -> None:
         pass
 
 
-# XLA's default, given explicitly: another key in XLA's persistent cache, so a compile with
-# it is a compile (an executable loaded from that cache serializes without its code).
+# XLA's default, given explicitly: another key in XLA's persistent cache, so that an export
+# whose executable file is gone is compiled again (the cache's copy serializes without its
+# code) rather than found there.
 _FRESH = {"xla_cpu_enable_fast_math": False}
 
 
-def _compiled(traced, example, *, fresh: bool = False):
+def _compiled(traced, example, name: str, *, fresh: bool = False):
     """The executable of `traced`, compiled here under the lock: found in XLA's persistent
-    cache, or compiled once and cached there for the processes waiting on the lock;
-    `fresh`: compiled, whatever that cache holds."""
+    cache, or compiled once and cached there for the processes waiting on the lock.
+
+    The XLA module is named after the export (`name`): XLA's cache key covers the module's
+    text, name included, so a new export is compiled, never handed a copy from that cache
+    compiled for an earlier export of the same program, whose serialization would lack
+    its code. `fresh`: under another key again (`_FRESH`)."""
     import jax
 
-    return jax.jit(traced.call).lower(*example).compile(_FRESH if fresh else None)
+    def call(*args):
+        return traced.call(*args)
+
+    call.__name__ = call.__qualname__ = name.replace("-", "_")
+    return jax.jit(call).lower(*example).compile(_FRESH if fresh else None)
 
 
 def columns_example(shape) -> dict:

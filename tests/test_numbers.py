@@ -137,3 +137,14 @@ def test_a_sweep_after_a_new_t1_compiles_nothing(tmp_path, monkeypatch):
         origins.append(set(worker["solves"].values()))
         pd.testing.assert_frame_equal(result.table, tables[0])
     assert origins == [{"file"}, {"executable"}]
+    # Gone again: both of XLA's copies are in its cache now, and a copy from that cache
+    # serializes without its code (it would fail when run): none is saved, the export is
+    # used as it is.
+    for p in cache.rglob("*.xla"):
+        p.unlink()
+    result = sweep.run_sweep(sweep.load_config(tmp_path / "sweep0.toml"), tmp_path / "out5",
+                             progress=False, plots=False)  # fmt: skip
+    run = json.loads((tmp_path / "out5" / "run.json").read_text())
+    (worker,) = run["executor"]["per_worker"].values()
+    assert set(worker["solves"].values()) == {"file"} and not list(cache.rglob("*.xla"))
+    pd.testing.assert_frame_equal(result.table, tables[0])
