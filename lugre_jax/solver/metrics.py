@@ -2,7 +2,7 @@
 
 The definitions live in the primitives below (a refined peak, a gate crossing, the settle
 time), which both solve paths use: `compute` reduces a whole solution saved step by step
-(`solve.py`, the chunked path), and `slots.py` keeps online what each primitive needs
+(`solve.py`, the chunked path), and `slot_loop.py` keeps online what each primitive needs
 while it steps. All of them are free of Python control flow on values, so they `vmap` and
 differentiate with the solve (gradients of `v_peak`, gate times, ...).
 """

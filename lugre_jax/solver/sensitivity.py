@@ -3,7 +3,7 @@
 Forward mode suits this problem: 4 states and a handful of parameters. `jax.jacfwd` pushes
 one tangent per parameter through every step of the solve; the primal solve is shared.
 The step-size controller's decisions are not differentiated (diffrax stops their
-gradient, and so does `slots.py`), so the derivatives are those of the discretization
+gradient, and so does `slot_loop.py`), so the derivatives are those of the discretization
 with its steps fixed, which converge to the true ones with the tolerance (tests compare
 them with the implicit-function-theorem derivatives of `steady_state` and with finite
 differences).
