@@ -1,7 +1,7 @@
 """The slot loop, traced: `build` (the loop of a `slots.Layout`) and `with_tangents` (its
 forward-mode derivatives). See `slots.py` for what the loop does and for its state; this
 module is imported only where the loop is traced (a worker loads the compiled loop,
-`slots.solver`).
+`slots_compiled.solver`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from ..model import cylinder, friction
 from ..model.params import ALL_NAMES, Params
 from . import metrics as metrics_mod
 from .columns import metric_names
-from .settings import Numbers, SolverSettings, Structure
+from .settings import Numbers
 from .slots import (
     ACCEPTED,
     DONE,
@@ -38,33 +38,10 @@ from .slots import (
     flag_rows,
     track_rows,
 )
+from .solver_state import SolverState
 from .status import Status
 
 _V, _P2 = 2, 4  # rows of v and p2 in a point
-
-
-class SolverState:
-    """The solver's state (a pytree, e.g. FSAL's f) as rows of float64, and back."""
-
-    def __init__(self, structure: Structure):
-        from .solve import make_solver, term
-
-        numbers = SolverSettings().numbers()
-        solver, vector_field = make_solver(structure, numbers), term(friction.get("lugre"))
-        zero = jnp.zeros(())
-        shapes = jax.eval_shape(
-            lambda p: solver.init(vector_field, zero, zero + 1e-3, (zero,) * 4, p), Params()
-        )
-        leaves, self.tree = jax.tree.flatten(shapes)
-        self.dtypes = [leaf.dtype for leaf in leaves]
-        self.size = len(leaves)
-
-    def pack(self, state) -> tuple:
-        return tuple(jnp.asarray(leaf, jnp.float64) for leaf in jax.tree.leaves(state))
-
-    def unpack(self, rows):
-        leaves = [jnp.asarray(rows[i]).astype(dtype) for i, dtype in enumerate(self.dtypes)]
-        return jax.tree.unflatten(self.tree, leaves)
 
 
 def _params(matrix, delta: dict | None = None) -> Params:

@@ -29,8 +29,8 @@ is batched: ended slots are finalized `lanes` at a time (their state gathered in
 narrow batch), once every `inner` steps; the queue's members are prepared (first step,
 f at rest) for a whole call before the loop.
 
-This module is what a worker needs: the loop's state, its NumPy constructors and its
-compiled function (`solver`), loaded from disk where it was compiled before
+This module and `slots_compiled.py` are what a worker needs: the loop's state, its NumPy
+constructors and its compiled function, loaded from disk where it was compiled before
 (`compiled.py`) without importing equinox or diffrax. The traced loop itself is in
 `slot_loop.py`, imported only where the loop must be traced.
 """
@@ -44,7 +44,7 @@ import numpy as np
 
 from ..model.names import ALL_NAMES, DEFAULTS
 from .columns import derivative_name, metric_names
-from .settings import SolverSettings, Structure
+from .settings import Structure
 
 if TYPE_CHECKING:
     import jax
@@ -152,7 +152,7 @@ def state_size(structure: Structure) -> int:
     state); others are asked (which imports diffrax)."""
     if structure.solver == "FusedKvaerno3":
         return 4
-    from .slot_loop import SolverState
+    from .solver_state import SolverState
 
     return SolverState(structure).size
 
@@ -219,58 +219,3 @@ def zero_tangents(slots: Slots, layout: Layout) -> dict:
     count = len(layout.sensitivity[1])
     return {name: np.zeros((count, *getattr(slots, name).shape))
             for name in differentiable_fields(layout)}  # fmt: skip
-
-
-_solvers: dict = {}
-
-
-def solver(layout: Layout):
-    """The compiled loop of `layout`, once per process (and exported for the next one):
-    `fn(slots, queue, numbers, drain)` → (slots, finished), or, with `layout.sensitivity`,
-    `fn(slots, tangents, queue, numbers, drain)` → (slots, tangents, finished). The numbers
-    (t1, tolerances, gate positions...) are inputs: one compile serves every value."""
-    if layout not in _solvers:
-        import jax
-        import jax.numpy as jnp
-
-        from ..compiled import exported, register_namedtuples
-
-        register_namedtuples(Slots, Queue, Finished)
-        slots = jax.tree.map(_spec, empty_slots(layout))
-        queue = Queue(jax.ShapeDtypeStruct((N_PARAMS, layout.queue), jnp.float64),
-                      jax.ShapeDtypeStruct((layout.queue,), jnp.int64),
-                      jax.ShapeDtypeStruct((), jnp.int64))  # fmt: skip
-        numbers = SolverSettings(gates=((0.5, 1.0),) * layout.structure.n_gates).numbers()
-        drain = jax.ShapeDtypeStruct((), jnp.bool_)
-        if layout.sensitivity is None:
-            example = (slots, queue, numbers.example(), drain)
-        else:
-            tangents = jax.tree.map(_spec, zero_tangents(empty_slots(layout), layout))
-            example = (slots, tangents, queue, numbers.example(), drain)
-
-        def trace():  # only where the loop is not exported already
-            from .slot_loop import build, with_tangents
-
-            run = build(layout)
-            if layout.sensitivity is None:
-                return run
-            from .solve import LINEAR_SOLVERS, stage_tangents_by
-
-            fn = with_tangents(run, layout)
-            # diffrax's implicit stages: tangents by the Newton iterations' own solver.
-            linear = LINEAR_SOLVERS[layout.structure.linear_solver]()
-
-            def traced(*args):
-                with stage_tangents_by(linear):
-                    return fn(*args)
-
-            return traced
-
-        _solvers[layout] = exported("slots", trace, example, layout)
-    return _solvers[layout]
-
-
-def _spec(x) -> jax.ShapeDtypeStruct:
-    import jax
-
-    return jax.ShapeDtypeStruct(x.shape, x.dtype)

@@ -146,11 +146,11 @@ class Session:
         self.numbers = spec.settings.numbers()
         structure = spec.settings.structure()
         if spec.batching == "slots":
-            from ..solver import slots
+            from ..solver import slots, slots_compiled
 
             self.layout = slots.Layout(structure, width=spec.width, queue=spec.segment,
                                        sensitivity=spec.sensitivity)  # fmt: skip
-            self.solve_fn = slots.solver(self.layout)
+            self.solve_fn = slots_compiled.solver(self.layout)
             self.columns = slots.output_columns(self.layout)
             self.slots = slots.empty_slots(self.layout)
             self.tangents = (None if spec.sensitivity is None

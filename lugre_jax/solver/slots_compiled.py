@@ -1,0 +1,59 @@
+"""The compiled slot loop of a `slots.Layout`: loaded from disk where it was compiled
+before (`compiled.py`), else traced (`slot_loop.py`), exported and compiled once."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .settings import SolverSettings
+from .slots import N_PARAMS, Finished, Layout, Queue, Slots, empty_slots, zero_tangents
+
+_solvers: dict = {}
+
+
+def solver(layout: Layout):
+    """The compiled loop of `layout`, once per process (and exported for the next one):
+    `fn(slots, queue, numbers, drain)` → (slots, finished), or, with `layout.sensitivity`,
+    `fn(slots, tangents, queue, numbers, drain)` → (slots, tangents, finished). The numbers
+    (t1, tolerances, gate positions...) are inputs: one compile serves every value."""
+    if layout not in _solvers:
+        from ..compiled import exported, register_namedtuples
+
+        register_namedtuples(Slots, Queue, Finished)
+        slots = jax.tree.map(_spec, empty_slots(layout))
+        queue = Queue(jax.ShapeDtypeStruct((N_PARAMS, layout.queue), jnp.float64),
+                      jax.ShapeDtypeStruct((layout.queue,), jnp.int64),
+                      jax.ShapeDtypeStruct((), jnp.int64))  # fmt: skip
+        numbers = SolverSettings(gates=((0.5, 1.0),) * layout.structure.n_gates).numbers()
+        drain = jax.ShapeDtypeStruct((), jnp.bool_)
+        if layout.sensitivity is None:
+            example = (slots, queue, numbers.example(), drain)
+        else:
+            tangents = jax.tree.map(_spec, zero_tangents(empty_slots(layout), layout))
+            example = (slots, tangents, queue, numbers.example(), drain)
+
+        def trace():  # only where the loop is not exported already
+            from .slot_loop import build, with_tangents
+
+            run = build(layout)
+            if layout.sensitivity is None:
+                return run
+            from .solve import LINEAR_SOLVERS, stage_tangents_by
+
+            fn = with_tangents(run, layout)
+            # diffrax's implicit stages: tangents by the Newton iterations' own solver.
+            linear = LINEAR_SOLVERS[layout.structure.linear_solver]()
+
+            def traced(*args):
+                with stage_tangents_by(linear):
+                    return fn(*args)
+
+            return traced
+
+        _solvers[layout] = exported("slots", trace, example, layout)
+    return _solvers[layout]
+
+
+def _spec(x) -> jax.ShapeDtypeStruct:
+    return jax.ShapeDtypeStruct(x.shape, x.dtype)
