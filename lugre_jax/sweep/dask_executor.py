@@ -368,7 +368,7 @@ class DaskExecutor:
             "xla_flags": self.xla_flags,
             # Per worker: what its set-up lacks, and how it got each compiled solve
             # ("traced": the one worker that traced it; "shared": fetched from the
-            # scheduler; "file": this machine's cache).
+            # scheduler; "file" or "executable": this machine's cache, `compiled.origins`).
             "worker_problems": {w: r["problems"] for w, r in reports.items() if r["problems"]},
             "solves": {w: r["solves"] for w, r in reports.items()},
         }
