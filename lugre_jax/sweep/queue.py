@@ -49,13 +49,14 @@ def segments(
     skip: np.ndarray | None = None,
     total: int | None = None,
     holders: int = 1,
+    smallest: int = SMALLEST,
 ) -> Iterator[Segment]:
     """Segments of at most `size` members, most expensive first within each block;
     members with `skip[member]` set (solved already) are left out.
 
     Given the number of members to hand out (`total`), the segments shrink as the queue
     runs out (guided self-scheduling: half of what is left per holder, at least
-    `SMALLEST`), so that the workers run out of members at about the same time.
+    `smallest`), so that the workers run out of members at about the same time.
     `holders`: how many segments the executor holds at once (its workers, times the
     segments each holds: `executors.IN_FLIGHT`); counting only the workers, the first
     worker would hold its first two segments, the most expensive quarter of a sweep each.
@@ -73,7 +74,7 @@ def segments(
         while start < len(rows):
             step = size
             if remaining is not None:
-                step = min(size, max(SMALLEST, -(-remaining // (2 * holders))))
+                step = min(size, max(smallest, -(-remaining // (2 * holders))))
                 remaining -= min(step, len(rows) - start)
             take = rows[start : start + step]
             start += step
