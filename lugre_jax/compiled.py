@@ -16,9 +16,10 @@ one fetches it, and each machine compiles it once into its own cache.
 
 The executable compiled from an export is saved next to it as well (`jax.experimental.
 serialize_executable`), under a key of this machine's CPU and XLA flags: a process that
-finds it loads it (~0.2 s) instead of lowering the export again and looking it up in the
-persistent cache (~0.4 s, most of it importing what lowering needs), which is on the path
-of every sweep's start (each worker loads its solve before its first member). An
+finds it loads it instead of lowering the export again (which imports `scipy.linalg` for
+JAX's LAPACK kernels) and looking it up in the persistent cache, on the path of every
+sweep's start (each worker loads its solve before its first member; `python -m
+benchmarks.worker_start` times both). An
 executable that XLA's persistent cache hands back serializes without its code, so only
 one that XLA compiled is saved: each export is compiled under a module name of its own
 (never found in that cache under another export's name), and an export whose executable

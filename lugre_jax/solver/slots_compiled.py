@@ -21,7 +21,8 @@ def solver(layout: Layout):
         from ..compiled import exported, register_namedtuples
 
         register_namedtuples(Slots, Queue, Finished)
-        slots = jax.tree.map(_spec, empty_slots(layout))
+        empty = empty_slots(layout)
+        slots = jax.tree.map(_spec, empty)
         queue = Queue(jax.ShapeDtypeStruct((N_PARAMS, layout.queue), jnp.float64),
                       jax.ShapeDtypeStruct((layout.queue,), jnp.int64),
                       jax.ShapeDtypeStruct((), jnp.int64))  # fmt: skip
@@ -30,7 +31,7 @@ def solver(layout: Layout):
         if layout.sensitivity is None:
             example = (slots, queue, numbers.example(), drain)
         else:
-            tangents = jax.tree.map(_spec, zero_tangents(empty_slots(layout), layout))
+            tangents = jax.tree.map(_spec, zero_tangents(empty, layout))
             example = (slots, tangents, queue, numbers.example(), drain)
 
         def trace():  # only where the loop is not exported already

@@ -38,8 +38,9 @@ class SweepInterrupted(Exception):
         )
 
 
-# A Dask task's segment: at least this many loads of its slots (`_smallest`).
+# A Dask task's segment: at least this many loads of its slots (`_segment_sizes`).
 DASK_SLOT_LOADS = 4
+
 
 class WriteFailed(Exception):
     """A result could not be written (a full disk, a lost mount): what was saved stays."""
@@ -199,8 +200,7 @@ def run_sweep(
             segments = queue_mod.segments(blocks, base, spec.segment,
                                           order=config.execution.order, skip=done,
                                           total=members - already,
-                                          holders=IN_FLIGHT * _workers(executor),
-                                          smallest=_smallest(executor, spec))  # fmt: skip
+                                          **_segment_sizes(executor, spec))  # fmt: skip
             _solve_pass(executor, spec, segments, store, "main", bar, stats)
             # Second pass: members that ran out of steps, with a larger budget, in a narrow
             # loop, so that a stuck member never holds the wide one up for long.
@@ -280,20 +280,17 @@ def run_sweep(
         store.release()
 
 
-def _workers(executor) -> int:
-    """How many processes share the queue (for the sizes of its segments)."""
-    described = executor.describe()
-    threads = described.get("threads")
-    return int(threads or described.get("workers") or 1)
-
-
-def _smallest(executor, spec: SessionSpec) -> int:
-    """The smallest segment worth a call. A Dask task runs its segment to its end, its
-    slots drained, so a segment of a few loads of the slots is mostly drain there (the
-    worker pool's slots carry members from one segment to the next)."""
-    if executor.describe().get("kind") == "dask" and spec.batching == "slots":
-        return max(queue_mod.SMALLEST, DASK_SLOT_LOADS * spec.width)
-    return queue_mod.SMALLEST
+def _segment_sizes(executor, spec: SessionSpec) -> dict[str, int]:
+    """`queue.segments`' `holders` (the segments `executor` holds at once: its processes or
+    Dask threads, `IN_FLIGHT` each) and `smallest`. A Dask task runs its segment to its
+    end, its slots drained, so there a segment of fewer than a few loads of the slots is
+    mostly drain (the worker pool's slots carry members from one segment to the next)."""
+    described = executor.describe()  # once: a Dask cluster's asks every worker
+    processes = int(described.get("threads") or described.get("workers") or 1)
+    smallest = queue_mod.SMALLEST
+    if described.get("kind") == "dask" and spec.batching == "slots":
+        smallest = max(smallest, DASK_SLOT_LOADS * spec.width)
+    return {"holders": IN_FLIGHT * processes, "smallest": smallest}
 
 
 def _log_names(config: SweepConfig) -> tuple[str, ...]:
