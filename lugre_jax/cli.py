@@ -426,5 +426,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise
 
 
+def run(argv: Sequence[str] | None = None) -> None:
+    """The `lugre-jax` command: `main`, then exit at once. Everything is written by then;
+    the interpreter's teardown of the modules loaded (pandas, pyarrow and matplotlib in a
+    sweep, JAX in `simulate`) would take another 0.2-0.5 s. An exception that `main` lets
+    through exits the usual way, with its traceback."""
+    code = main(argv)
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except OSError:  # e.g. a closed pipe: nothing more can be said
+        pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

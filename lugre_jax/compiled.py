@@ -10,9 +10,10 @@ shapes, the sensitivity request), the JAX version and this package's source; num
 
 Processes that need the same solve at once (a sweep's workers, Dask workers sharing the
 cache directory) take turns on a file lock: the first traces, exports and compiles it,
-the others then only load it. On a Dask cluster the exports are shared through its
-scheduler too (`share_exports`): one worker of the cluster traces a solve, every other
-one fetches it, and each machine compiles it once into its own cache.
+the others then only load it. Where the export and its executable (below) are there
+already, each process loads them without the lock. On a Dask cluster the exports are
+shared through its scheduler too (`share_exports`): one worker of the cluster traces a
+solve, every other one fetches it, and each machine compiles it once into its own cache.
 
 The executable compiled from an export is saved next to it as well (`jax.experimental.
 serialize_executable`), under a key of this machine's CPU and XLA flags: a process that
@@ -185,7 +186,15 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
 
     register_namedtuples(Numbers)
     path = export_path(name, key)
+    executable = _executable_path(path)
     try:
+        # The common case, without waiting for the lock (other processes may be loading
+        # too; both files are replaced atomically): the export and its executable exist.
+        if executable.exists() and path.exists():
+            traced = jax.export.deserialize(bytearray(path.read_bytes()))
+            if loaded := _load_executable(executable, traced):
+                origins.setdefault(path.name, "executable")
+                return loaded
         with _turn(path):
             if path.exists():
                 data = path.read_bytes()
@@ -195,7 +204,6 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
                 _write(path, data)
                 origin = None  # set by `_trace_or_fetch`
             traced = jax.export.deserialize(bytearray(data))
-            executable = _executable_path(path)
             if origin == "file" and (loaded := _load_executable(executable, traced)):
                 origins.setdefault(path.name, "executable")
                 return loaded

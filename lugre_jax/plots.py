@@ -9,15 +9,18 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def _save(fig, path: str | Path, *, tight: bool = True) -> Path:
+def _save(fig, path: str | Path, *, tight: bool = True, fast: bool = False) -> Path:
+    """`fast`: for a figure on the path of every sweep, PNG compression level 1 (6 is the
+    default: a file ~1.5× as large, written in a fraction of the time)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if tight:  # measures every label's extent: ~0.3 s for a figure of six panels
         fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, pil_kwargs={"compress_level": 1} if fast else None)
     plt.close(fig)
     return path
 
@@ -98,6 +101,8 @@ def sweep_figure(table, varied, path: str | Path, *, log_names=(), sensitivity=N
         ax.set_ylabel("v_plateau [m/s]")
         if name in log_names:
             ax.set_xscale("log")
+            # Decades only: a log axis's minor ticks are most of the time to draw it.
+            ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
     ax = flat[len(varied)]
     values = ok["v_plateau"].to_numpy(dtype=float)
     ax.hist(values[np.isfinite(values)], bins=60)
@@ -118,7 +123,7 @@ def sweep_figure(table, varied, path: str | Path, *, log_names=(), sensitivity=N
     # Fixed margins, not tight_layout: this figure is on the path of every sweep.
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.1 if rows > 1 else 0.17,
                         top=0.9 if rows > 1 else 0.82, wspace=0.32, hspace=0.42)  # fmt: skip
-    return _save(fig, path, tight=False)
+    return _save(fig, path, tight=False, fast=True)
 
 
 def tornado(summary, path: str | Path, *, title: str) -> Path:

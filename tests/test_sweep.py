@@ -269,8 +269,11 @@ def test_cli_sweep_on_workers_matches_in_process(reference_sweep, small_config, 
     stdout, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stderr
     assert "plots" not in stdout  # says only what was done
-    described = json.loads((out / "run.json").read_text())["executor"]
+    run = json.loads((out / "run.json").read_text())
+    described = run["executor"]
     assert described["kind"] == "process-pool" and described["workers"] == 2
+    # Waiting for the workers to start is start-up, not solve.
+    assert run["seconds"]["setup"] >= max(described["seconds_to_ready"])
     table = pd.read_parquet(out / "results.parquet")
     assert list(table["status"]) == list(reference_sweep.table["status"])
     # The workers compile under the same XLA flags and equinox settings as each other, not
@@ -428,6 +431,78 @@ def test_members_are_generated_block_by_block_as_at_once(small_config):
         np.testing.assert_array_equal(parts, whole)
         blocks = pd.concat([pd.DataFrame(b) for b in sampling.blocks(config, block=100)])
         assert list(blocks["member"]) == list(range(1000))
+
+
+def _children(pid: int) -> list[int]:
+    """The live child processes of `pid` (from /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        try:
+            state, ppid = (entry / "stat").read_text().rsplit(")", 1)[1].split()[:2]
+        except (OSError, ValueError):
+            continue
+        if int(ppid) == pid and state != "Z":
+            out.append(int(entry.name))
+    return out
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="workers are forked on Linux")
+def test_pool_workers_are_forked_and_all_end():
+    """The pool's workers are forked from one process that imported JAX (once), and none
+    of the three outlives `close`; a killed worker's replacement is a process of its own."""
+    from lugre_jax.sweep.workers import WorkerPool
+
+    before = set(_children(os.getpid()))
+    pool = WorkerPool(2)
+    try:
+        (zygote,) = set(_children(os.getpid())) - before
+        deadline = time.monotonic() + 60
+        while len(_children(zygote)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        forked = _children(zygote)
+        assert len(forked) == 2
+        os.kill(forked[0], signal.SIGKILL)
+        replacement = pool._spawn()  # as the pool does once it sees the death
+        assert set(_children(os.getpid())) - before == {zygote, replacement.process.pid}
+    finally:
+        pool.close()
+    assert set(_children(os.getpid())) == before and not _children(zygote)
+
+
+def test_sobol_points_are_scipys_and_kept(tmp_path, monkeypatch):
+    """Scrambled Sobol points come from scipy.stats.qmc, and are read back from the cache
+    directory the next time (scipy.stats not needed); a damaged file is replaced; no cache,
+    no file; designs longer than the cache keeps stream from scipy block by block."""
+    import warnings
+
+    from scipy.stats import qmc
+
+    from lugre_jax.sweep import sampling
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        expected = qmc.Sobol(d=3, scramble=True, seed=5).random(3000)
+    monkeypatch.setenv("LUGRE_JAX_CACHE", str(tmp_path))
+    np.testing.assert_array_equal(sampling.unit_samples("sobol", 3000, 3, 5), expected)
+    (kept,) = (tmp_path / "samples").iterdir()
+    generate = sampling._sobol
+
+    def refuse(d, seed):
+        raise AssertionError("generated, not read back")
+
+    monkeypatch.setattr(sampling, "_sobol", refuse)
+    np.testing.assert_array_equal(sampling.unit_samples("sobol", 1000, 3, 5), expected[:1000])
+    monkeypatch.setattr(sampling, "_sobol", generate)
+    kept.write_bytes(b"not an array")
+    np.testing.assert_array_equal(sampling.unit_samples("sobol", 3000, 3, 5), expected)
+    assert np.load(kept).shape == (4096, 3)
+    monkeypatch.setenv("LUGRE_JAX_CACHE", "off")
+    kept.unlink()
+    np.testing.assert_array_equal(sampling.unit_samples("sobol", 3000, 3, 5), expected)
+    assert not kept.exists()
+    monkeypatch.setattr(sampling, "SOBOL_CACHE_POINTS", 1000)
+    parts = np.concatenate(list(sampling.unit_blocks("sobol", 3000, 3, 5, 700)))
+    np.testing.assert_array_equal(parts, expected)
 
 
 def test_shipped_configs_load():

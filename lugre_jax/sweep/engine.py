@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -114,6 +115,23 @@ def _save(store: SweepStore, pass_name: str, rows: Rows) -> None:
         raise WriteFailed(f"writing {store.parts_dir} failed: {exc}") from exc
 
 
+def _preload(plots: bool) -> threading.Thread:
+    """Import, in the background, what the sweep needs once solved (pyarrow for its parts,
+    pandas for its table, matplotlib for its figure: ~0.7 s of CPU), while the workers
+    start (a core is idle while JAX is imported) or solve: else it all comes after them."""
+
+    def run() -> None:
+        import pandas  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+
+        if plots:
+            from .. import plots as plots_mod  # noqa: F401
+
+    thread = threading.Thread(target=run, name="lugre-jax-preload", daemon=True)
+    thread.start()
+    return thread
+
+
 def _solve_pass(executor, spec, segments, store, pass_name, bar, stats) -> None:
     for rows in executor.run(spec, segments):
         stats.add(rows)
@@ -193,6 +211,7 @@ def run_sweep(
         stats = _Stats()
         bar = _Progress(members, already, progress)
         setup_seconds = time.perf_counter() - t0
+        _preload(plots)
         solve_started = time.perf_counter()
         retried = 0
         try:
@@ -202,6 +221,11 @@ def run_sweep(
                                           total=members - already,
                                           **_segment_sizes(executor, spec))  # fmt: skip
             _solve_pass(executor, spec, segments, store, "main", bar, stats)
+            # The wait for workers that were still starting is start-up, not solve.
+            dealt = getattr(executor, "first_dealt", None)
+            if dealt is not None and dealt > solve_started:
+                setup_seconds += dealt - solve_started
+                solve_started = dealt
             # Second pass: members that ran out of steps, with a larger budget, in a narrow
             # loop, so that a stuck member never holds the wide one up for long.
             stuck = _stuck(store, config, members)

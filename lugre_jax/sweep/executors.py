@@ -48,6 +48,11 @@ IN_FLIGHT = 2
 
 
 class Executor(Protocol):
+    # perf_counter() when the last `run` gave out its first segment, for executors whose
+    # workers start with it (the worker pool: they start at once, and are waited for):
+    # the sweep counts the wait as start-up, not solve. None (or absent): at once.
+    first_dealt: float | None
+
     def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]: ...
 
     def close(self) -> None: ...
@@ -104,6 +109,8 @@ class Ledger:
 
 class InProcess:
     """Solve every segment in this process, one after another (no start-up cost)."""
+
+    first_dealt = None
 
     def __init__(self):
         self.sessions: dict[SessionSpec, Session] = {}

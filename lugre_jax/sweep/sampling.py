@@ -7,21 +7,29 @@ are read from the CSV in chunks. A Latin hypercube and SALib's Saltelli design s
 all their points at once, so they are generated whole (`WHOLE_DESIGN_LIMIT`).
 
 Designs come from `scipy.stats.qmc` (scrambled Sobol, Latin hypercube) and SALib: well
-tested, with seeds, rather than hand-written sequences.
+tested, with seeds, rather than hand-written sequences. Importing `scipy.stats` costs about
+0.6 s of CPU, the largest part of a sweep's start-up after JAX's import, for points that
+are the same every time: the scrambled Sobol points of designs up to `SOBOL_CACHE_POINTS`
+are kept in the cache directory (`runtime.cache_dir`), keyed by dimension, seed, length
+and SciPy's version, and read back instead.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
+import os
 import warnings
 from collections.abc import Iterator
 
 import numpy as np
 
 from ..model.names import ALL_NAMES, physical_problems, suggest
+from ..runtime import cache_dir
 from .config import ConfigError, ParamSpec, SweepConfig
 
 BLOCK = 65_536  # members per block: the unit of generation, validation and cost ordering
 WHOLE_DESIGN_LIMIT = 20_000_000  # members of an lhs or Saltelli design (generated at once)
+SOBOL_CACHE_POINTS = 2**18  # the longest Sobol design kept (8 MB for d = 4)
 
 
 def _from_unit(spec: ParamSpec, u: np.ndarray) -> np.ndarray:
@@ -51,6 +59,38 @@ def _sobol_block(sampler, n: int) -> np.ndarray:
         return sampler.random(n)
 
 
+def _sobol_points(n: int, d: int, seed: int) -> np.ndarray:
+    """The first `n` points of `_sobol(d, seed)`, from the cache directory if there: a file
+    holds the points up to a power of 2 (at least 1024), and any file as long or longer
+    has the same first `n` points."""
+    length = max(1024, 1 << (n - 1).bit_length())
+    root = cache_dir()
+    directory = None if root is None else root / "samples"
+    name = f"sobol-d{d}-seed{seed}-{{}}-scipy{importlib.metadata.version('scipy')}.npy"
+    if directory is not None and directory.is_dir():
+        kept = {int(p.name.split("-")[3]): p for p in directory.glob(name.format("[0-9]*"))
+                if p.name.split("-")[3].isdigit()}  # fmt: skip
+        for size in sorted(k for k in kept if k >= n):
+            try:
+                points = np.load(kept[size])
+                if points.shape == (size, d):
+                    return points[:n]
+            except (OSError, ValueError):
+                pass  # damaged: generated again
+    points = _sobol_block(_sobol(d, seed), length)
+    if directory is not None:
+        path = directory / name.format(length)
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            partial = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+            with open(partial, "wb") as handle:
+                np.save(handle, points)
+            os.replace(partial, path)
+        except OSError:
+            pass  # a read-only cache: generated each time
+    return points[:n]
+
+
 def unit_samples(method: str, n: int, d: int, seed: int) -> np.ndarray:
     """n points in [0, 1)^d for the random, lhs and sobol designs (all at once)."""
     return np.concatenate([np.zeros((0, d)), *unit_blocks(method, n, d, seed, BLOCK)])
@@ -66,6 +106,10 @@ def unit_blocks(method: str, n: int, d: int, seed: int, block: int) -> Iterator[
     if method == "random":
         rng = np.random.default_rng(seed)
         draw = lambda k: rng.random((k, d))  # noqa: E731 - the same stream, block by block
+    elif n <= SOBOL_CACHE_POINTS:
+        points = _sobol_points(n, d, seed)
+        yield from (points[start : start + block] for start in range(0, n, block))
+        return
     else:
         sampler = _sobol(d, seed)
         draw = lambda k: _sobol_block(sampler, k)  # noqa: E731

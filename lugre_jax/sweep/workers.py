@@ -1,8 +1,11 @@
 """Local worker processes: each runs one `Session` over the segments this process hands it.
 
 One process keeps one core busy (XLA's while loops are sequential), so the cores are used
-by worker processes, spawned when the pool is made (first thing in a sweep, so that their
-start-up, mostly importing JAX, overlaps this process's own). This process only
+by worker processes, started when the pool is made (first thing in a sweep, so that their
+start-up, mostly importing JAX, overlaps this process's own). They are forked from one
+process that has imported what a worker needs but not started XLA (`zygote_main`): the
+cores are the limit at start-up, and JAX's import is then paid once, not once a worker.
+This process only
 coordinates: it imports no JAX, hands out segments, collects rows and watches the
 workers. Each worker takes a segment whenever its loop has loaded the previous one (its
 slots keep their members between segments), so both finish together (the segments shrink
@@ -23,6 +26,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -42,6 +46,17 @@ MAX_RESPAWNS = 8  # per run: a machine that keeps killing workers is not worth f
 
 
 
+def _preload() -> None:
+    """What a worker imports to load a compiled solve: JAX (its backend starts later)."""
+    import jax  # noqa: F401
+    import jax.experimental.serialize_executable  # noqa: F401
+
+    from .. import compiled  # noqa: F401
+    from ..solver import slots_compiled  # noqa: F401
+    from .executors import solve_alone  # noqa: F401
+    from .session import Session  # noqa: F401
+
+
 def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) -> None:
     """A worker process (its environment set at spawn: `runtime.worker_environment`).
 
@@ -54,12 +69,16 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
     # Ctrl-C goes to the coordinator, which stops the workers: a worker must not die
     # half-way through a reply. And a worker dies with its coordinator, whatever kills it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()
     _die_with_parent()
+    if os.getppid() != parent:  # the parent died before it was watched
+        os._exit(1)
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
             os.sched_setaffinity(0, {cpu})
         except OSError:
             pass
+    _preload()
     from .. import compiled
     from ..runtime import configure
     from .executors import solve_alone
@@ -100,6 +119,38 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
                              f"{type(exc).__name__}: {exc}"))  # fmt: skip
 
 
+def zygote_main(cache_dir: str | None, workers: list[tuple[int, int, int | None]]) -> None:
+    """Import what a worker needs, fork one worker per (socket fd, index, cpu), report
+    their pids ("index pid" lines on stdout), reap them, exit when the last has ended.
+
+    Forked before XLA starts any thread (JAX starts its backend at the first computation;
+    it warns at a fork after that): each worker starts its own backend."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
+    _preload()
+    children = {}
+    for number, (fd, index, cpu) in enumerate(workers):
+        pid = os.fork()
+        if pid == 0:
+            try:
+                for other, _, _ in workers[number + 1 :]:  # the earlier ones are closed
+                    os.close(other)
+                worker_main(multiprocessing.connection.Connection(fd), index, cache_dir, cpu)
+            finally:
+                os._exit(1)
+        children[pid] = index
+        os.close(fd)
+    sys.stdout.write("".join(f"{index} {pid}\n" for pid, index in children.items()))
+    sys.stdout.flush()
+    while children:
+        try:
+            pid, _ = os.wait()
+        except ChildProcessError:
+            break
+        children.pop(pid, None)
+    os._exit(0)
+
+
 def _die_with_parent() -> None:
     """Linux: SIGKILL this process when its parent dies (prctl PR_SET_PDEATHSIG)."""
     try:
@@ -110,10 +161,63 @@ def _die_with_parent() -> None:
         pass  # elsewhere: the closed socket ends it at its next request
 
 
+class _Zygote:
+    """The process that forked some of the workers (`zygote_main`), and their pids."""
+
+    def __init__(self, process: subprocess.Popen):
+        self.process = process
+        self.pids: dict[int, int] = {}
+
+    def pid(self, index: int) -> int | None:
+        """The pid of worker `index` (read from the zygote's report, which comes as soon
+        as it has forked them); None if the zygote died first."""
+        while index not in self.pids:
+            line = self.process.stdout.readline()
+            if not line:
+                return None
+            worker, pid = line.split()
+            self.pids[int(worker)] = int(pid)
+        return self.pids[index]
+
+
+class _Forked:
+    """A forked worker as a process handle (`kill`, `wait`): it is the zygote's child, not
+    this process's, so it is watched through its pid."""
+
+    def __init__(self, zygote: _Zygote, index: int):
+        self.zygote, self.index = zygote, index
+
+    def _alive(self) -> bool:
+        """Whether the worker's pid is still the worker: a live child of the zygote (a pid
+        is free for reuse once the zygote has reaped it)."""
+        pid = self.zygote.pid(self.index)
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except (OSError, TypeError):
+            return False
+        state, ppid = stat.rsplit(")", 1)[1].split()[:2]
+        return state != "Z" and int(ppid) == self.zygote.process.pid
+
+    def kill(self) -> None:
+        if self._alive():
+            try:
+                os.kill(self.zygote.pid(self.index), signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+    def wait(self, timeout: float | None = None) -> None:
+        """Until the worker is gone (the zygote reaps its children at once)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self._alive():
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"worker {self.index}", timeout)
+            time.sleep(0.005)
+
+
 class _Worker:
     """A worker process as the coordinator sees it."""
 
-    def __init__(self, index, process: subprocess.Popen, connection):
+    def __init__(self, index, process: subprocess.Popen | _Forked, connection):
         self.index, self.process, self.connection = index, process, connection
         self.ready = False
         self.in_flight = 0  # segments sent, not yet answered
@@ -158,30 +262,63 @@ class WorkerPool:
         self.ready_seconds: list[float] = []
         self._next_index = 0
         self._closed = False
-        for _ in range(workers):
-            self._spawn()
+        self._zygote: _Zygote | None = None
+        self.first_dealt: float | None = None  # see `executors.Executor`
+        if workers > 1 and sys.platform == "linux":  # `_Forked` reads /proc
+            self._fork(workers)
+        else:
+            for _ in range(workers):
+                self._spawn()
 
-    def _spawn(self) -> _Worker:
-        """A worker process (`python -m lugre_jax.sweep.workers`, not multiprocessing's
-        spawn: that would import the caller's __main__ again), on its end of a socket."""
+    def _command(self, *args: str) -> list[str]:
+        return [sys.executable, "-m", "lugre_jax.sweep.workers", *args]
+
+    def _socket(self) -> tuple[int, socket.socket, socket.socket, int | None]:
+        """The next worker's index, both ends of its socket, and its core (if pinned)."""
         index = self._next_index
         self._next_index += 1
         ours, theirs = socket.socketpair()
         cpu = None
         if self.pin and len(self.cpus) >= self.size:
             cpu = self.cpus[index % self.size]
-        command = [sys.executable, "-m", "lugre_jax.sweep.workers", str(theirs.fileno()),
-                   str(index), self.cache_dir or "", "" if cpu is None else str(cpu)]  # fmt: skip
-        environment = {**os.environ, **worker_environment()}
-        process = subprocess.Popen(command, env=environment, pass_fds=(theirs.fileno(),),
-                                   stdin=subprocess.DEVNULL)  # fmt: skip
-        theirs.close()
+        return index, ours, theirs, cpu
+
+    def _start(self, command: list[str], fds: list[int], **options) -> subprocess.Popen:
+        return subprocess.Popen(command, env={**os.environ, **worker_environment()},
+                                pass_fds=fds, stdin=subprocess.DEVNULL, **options)  # fmt: skip
+
+    def _register(self, index: int, process, ours: socket.socket) -> _Worker:
         connection = multiprocessing.connection.Connection(ours.detach())
         worker = _Worker(index, process, connection)
         self.workers[index] = worker
         if self.spec is not None:
             worker.open(self.spec)
         return worker
+
+    def _fork(self, workers: int) -> None:
+        """`workers` workers forked by one zygote (`python -m lugre_jax.sweep.workers
+        --fork CACHE_DIR FD:INDEX:CPU...`)."""
+        ends = [self._socket() for _ in range(workers)]
+        where = [f"{theirs.fileno()}:{index}:{'' if cpu is None else cpu}"
+                 for index, _, theirs, cpu in ends]  # fmt: skip
+        process = self._start(self._command("--fork", self.cache_dir or "", *where),
+                              [theirs.fileno() for _, _, theirs, _ in ends],
+                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+        self._zygote = _Zygote(process)
+        for index, ours, theirs, _ in ends:
+            theirs.close()
+            self._register(index, _Forked(self._zygote, index), ours)
+
+    def _spawn(self) -> _Worker:
+        """A worker process of its own (`python -m lugre_jax.sweep.workers FD INDEX
+        CACHE_DIR CPU`, not multiprocessing's spawn: that would import the caller's
+        __main__ again), on its end of a socket: a replacement for a worker that died."""
+        index, ours, theirs, cpu = self._socket()
+        process = self._start(self._command(str(theirs.fileno()), str(index),
+                                            self.cache_dir or "", "" if cpu is None else str(cpu)),
+                              [theirs.fileno()])  # fmt: skip
+        theirs.close()
+        return self._register(index, process, ours)
 
     def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]:
         """Solve `segments` on the workers; yield rows as members finish, each once."""
@@ -251,6 +388,7 @@ class WorkerPool:
                 or time.perf_counter() - first_ready > READY_WAIT
             ):
                 holding = False
+                self.first_dealt = time.perf_counter()
                 # One segment each in turn: the first segments are the most expensive.
                 for _ in range(IN_FLIGHT):
                     for worker in self.workers.values():
@@ -360,6 +498,7 @@ class WorkerPool:
                 worker.process.kill()
                 worker.process.wait()
             worker.connection.close()
+        self._end_zygote()
 
     def terminate(self) -> None:
         self._closed = True
@@ -368,6 +507,19 @@ class WorkerPool:
         for worker in self.workers.values():
             worker.process.wait(timeout=10)
             worker.connection.close()
+        self._end_zygote()
+
+    def _end_zygote(self) -> None:
+        """It exits once its workers have: wait for it, or kill it (its workers die with
+        it: `_die_with_parent`)."""
+        if self._zygote is not None:
+            process = self._zygote.process
+            try:
+                process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+            process.stdout.close()
 
     def describe(self) -> dict[str, Any]:
         return {"kind": "process-pool", "workers": self.size, "pinned": self.pin
@@ -384,8 +536,15 @@ class WorkerPool:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """`python -m lugre_jax.sweep.workers FD INDEX CACHE_DIR CPU` (`WorkerPool` runs it)."""
-    fd, index, cache_dir, cpu = (sys.argv[1:] if argv is None else argv)
+    """`python -m lugre_jax.sweep.workers FD INDEX CACHE_DIR CPU`, one worker, or
+    `... --fork CACHE_DIR FD:INDEX:CPU...`, a zygote (`WorkerPool` runs them)."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[0] == "--fork":
+        workers = [(int(fd), int(index), int(cpu) if cpu else None)
+                   for fd, index, cpu in (spec.split(":") for spec in argv[2:])]  # fmt: skip
+        zygote_main(argv[1] or None, workers)
+        return
+    fd, index, cache_dir, cpu = argv
     connection = multiprocessing.connection.Connection(int(fd))
     worker_main(connection, int(index), cache_dir or None, int(cpu) if cpu else None)
 
