@@ -100,3 +100,20 @@ def test_public_names_survive_submodule_imports():
         value = getattr(lj, name)
         assert not isinstance(value, type(lj)), name
     assert callable(lj.simulate) and callable(lj.steady_state)
+
+
+def test_command_exits_with_mains_code_and_flushed_output(tmp_path):
+    """`lugre-jax` (`cli.run`) exits at once after `main`, skipping the interpreter's
+    teardown: its exit code is main's, and what it printed to pipes arrives."""
+    import subprocess
+    import sys
+
+    def command(*args):
+        return subprocess.run([sys.executable, "-m", "lugre_jax.cli", *args],
+                              capture_output=True, text=True, timeout=120)  # fmt: skip
+
+    helped = command("--help")
+    assert helped.returncode == 0 and "usage: lugre-jax" in helped.stdout
+    refused = command("sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o"))
+    assert refused.returncode == 2 and "file not found" in refused.stderr
+    assert not (tmp_path / "o").exists()

@@ -119,9 +119,11 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
                              f"{type(exc).__name__}: {exc}"))  # fmt: skip
 
 
-def zygote_main(cache_dir: str | None, workers: list[tuple[int, int, int | None]]) -> None:
+def zygote_main(cache_dir: str | None, report: int,
+                workers: list[tuple[int, int, int | None]]) -> None:  # fmt: skip
     """Import what a worker needs, fork one worker per (socket fd, index, cpu), report
-    their pids ("index pid" lines on stdout), reap them, exit when the last has ended.
+    their pids ("index pid" lines on the pipe `report`), reap them, exit when the last
+    has ended.
 
     Forked before XLA starts any thread (JAX starts its backend at the first computation;
     it warns at a fork after that): each worker starts its own backend."""
@@ -133,6 +135,7 @@ def zygote_main(cache_dir: str | None, workers: list[tuple[int, int, int | None]
         pid = os.fork()
         if pid == 0:
             try:
+                os.close(report)
                 for other, _, _ in workers[number + 1 :]:  # the earlier ones are closed
                     os.close(other)
                 worker_main(multiprocessing.connection.Connection(fd), index, cache_dir, cpu)
@@ -140,8 +143,8 @@ def zygote_main(cache_dir: str | None, workers: list[tuple[int, int, int | None]
                 os._exit(1)
         children[pid] = index
         os.close(fd)
-    sys.stdout.write("".join(f"{index} {pid}\n" for pid, index in children.items()))
-    sys.stdout.flush()
+    with os.fdopen(report, "w") as pipe:
+        pipe.write("".join(f"{index} {pid}\n" for pid, index in children.items()))
     while children:
         try:
             pid, _ = os.wait()
@@ -164,15 +167,15 @@ def _die_with_parent() -> None:
 class _Zygote:
     """The process that forked some of the workers (`zygote_main`), and their pids."""
 
-    def __init__(self, process: subprocess.Popen):
-        self.process = process
+    def __init__(self, process: subprocess.Popen, report):
+        self.process, self.report = process, report  # `report`: the pipe of its pids
         self.pids: dict[int, int] = {}
 
     def pid(self, index: int) -> int | None:
         """The pid of worker `index` (read from the zygote's report, which comes as soon
         as it has forked them); None if the zygote died first."""
         while index not in self.pids:
-            line = self.process.stdout.readline()
+            line = self.report.readline()
             if not line:
                 return None
             worker, pid = line.split()
@@ -297,14 +300,16 @@ class WorkerPool:
 
     def _fork(self, workers: int) -> None:
         """`workers` workers forked by one zygote (`python -m lugre_jax.sweep.workers
-        --fork CACHE_DIR FD:INDEX:CPU...`)."""
+        --fork CACHE_DIR REPORT_FD FD:INDEX:CPU...`)."""
         ends = [self._socket() for _ in range(workers)]
         where = [f"{theirs.fileno()}:{index}:{'' if cpu is None else cpu}"
                  for index, _, theirs, cpu in ends]  # fmt: skip
-        process = self._start(self._command("--fork", self.cache_dir or "", *where),
-                              [theirs.fileno() for _, _, theirs, _ in ends],
-                              stdout=subprocess.PIPE, text=True)  # fmt: skip
-        self._zygote = _Zygote(process)
+        report, theirs_report = os.pipe()
+        fds = [theirs_report] + [theirs.fileno() for _, _, theirs, _ in ends]
+        process = self._start(self._command("--fork", self.cache_dir or "",
+                                            str(theirs_report), *where), fds)  # fmt: skip
+        os.close(theirs_report)
+        self._zygote = _Zygote(process, os.fdopen(report))
         for index, ours, theirs, _ in ends:
             theirs.close()
             self._register(index, _Forked(self._zygote, index), ours)
@@ -519,7 +524,7 @@ class WorkerPool:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
-            process.stdout.close()
+            self._zygote.report.close()
 
     def describe(self) -> dict[str, Any]:
         return {"kind": "process-pool", "workers": self.size, "pinned": self.pin
@@ -537,12 +542,12 @@ class WorkerPool:
 
 def main(argv: list[str] | None = None) -> None:
     """`python -m lugre_jax.sweep.workers FD INDEX CACHE_DIR CPU`, one worker, or
-    `... --fork CACHE_DIR FD:INDEX:CPU...`, a zygote (`WorkerPool` runs them)."""
+    `... --fork CACHE_DIR REPORT_FD FD:INDEX:CPU...`, a zygote (`WorkerPool` runs them)."""
     argv = sys.argv[1:] if argv is None else argv
     if argv[0] == "--fork":
         workers = [(int(fd), int(index), int(cpu) if cpu else None)
-                   for fd, index, cpu in (spec.split(":") for spec in argv[2:])]  # fmt: skip
-        zygote_main(argv[1] or None, workers)
+                   for fd, index, cpu in (spec.split(":") for spec in argv[3:])]  # fmt: skip
+        zygote_main(argv[1] or None, int(argv[2]), workers)
         return
     fd, index, cache_dir, cpu = argv
     connection = multiprocessing.connection.Connection(int(fd))
