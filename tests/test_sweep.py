@@ -171,6 +171,25 @@ def test_existing_dir_refused_without_resume(reference_sweep, small_config):
         run_sweep(small_config, reference_sweep.store.root, executor=InProcess(), progress=False)
 
 
+def test_a_directory_of_figures_only_takes_a_sweep(small_config, tmp_path):
+    """The main job's directory as a fresh clone has it (its figure and report, no table;
+    the lock file of an ended sweep too) takes the sweep; anything else in it is refused,
+    and nothing is written."""
+    out = tmp_path / "out"
+    (out / "plots").mkdir(parents=True)
+    (out / "report").mkdir()
+    (out / ".lock").write_text("1")
+    (out / "plots" / "sweep.png").write_bytes(b"an old figure")
+    run_sweep(small_config, out, executor=InProcess(), progress=False)
+    assert (out / "results.parquet").exists() and (out / "plots" / "sweep.png").stat().st_size > 100
+    other = tmp_path / "other"
+    (other / "plots").mkdir(parents=True)
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(StoreError, match="not empty"):
+        run_sweep(small_config, other, executor=InProcess(), progress=False)
+    assert sorted(p.name for p in other.iterdir()) == ["notes.txt", "plots"]
+
+
 def test_resume_refuses_other_config(reference_sweep, small_config):
     other = load_config(small_config.path, {"sweep.seed": 4})
     with pytest.raises(StoreError, match="different config"):

@@ -73,6 +73,12 @@ def check_target(root: Path) -> None:
         raise StoreError(f"{root}: cannot write in {parent} (permission denied)")
 
 
+# What a sweep and its report draw: a directory holding only these folders (the main job's
+# figure and report, kept in the repository without its table), and the lock file of an
+# ended sweep, takes a new sweep, which draws them again.
+FIGURE_DIRS = ("plots", "report")
+
+
 class SweepStore:
     def __init__(self, root: str | Path):
         self.root = Path(root)
@@ -97,7 +103,10 @@ class SweepStore:
                 f"{self.root} already holds a sweep; use --resume to continue it, "
                 "or choose another --out"
             )
-        if not resume and self.root.exists() and any(self.root.iterdir()):
+        if not resume and self.root.exists() and any(
+            not (entry.is_dir() and entry.name in FIGURE_DIRS) and entry != self.lock_path
+            for entry in self.root.iterdir()
+        ):
             raise StoreError(f"{self.root} exists and is not empty; choose another --out")
         if resume and not self.manifest_path.exists():
             raise StoreError(f"nothing to resume in {self.root} (no manifest.json)")
