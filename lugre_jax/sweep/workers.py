@@ -69,10 +69,7 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
     # Ctrl-C goes to the coordinator, which stops the workers: a worker must not die
     # half-way through a reply. And a worker dies with its coordinator, whatever kills it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = os.getppid()
     _die_with_parent()
-    if os.getppid() != parent:  # the parent died before it was watched
-        os._exit(1)
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
             os.sched_setaffinity(0, {cpu})
@@ -155,13 +152,17 @@ def zygote_main(cache_dir: str | None, report: int,
 
 
 def _die_with_parent() -> None:
-    """Linux: SIGKILL this process when its parent dies (prctl PR_SET_PDEATHSIG)."""
+    """Linux: SIGKILL this process when its parent dies (prctl PR_SET_PDEATHSIG), or now
+    if it died already."""
+    parent = os.getppid()
     try:
         import ctypes
 
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
-        pass  # elsewhere: the closed socket ends it at its next request
+        return  # elsewhere: the closed socket ends it at its next request
+    if os.getppid() != parent:  # it died before it was watched
+        os._exit(1)
 
 
 class _Zygote:
@@ -286,9 +287,9 @@ class WorkerPool:
             cpu = self.cpus[index % self.size]
         return index, ours, theirs, cpu
 
-    def _start(self, command: list[str], fds: list[int], **options) -> subprocess.Popen:
+    def _start(self, command: list[str], fds: list[int]) -> subprocess.Popen:
         return subprocess.Popen(command, env={**os.environ, **worker_environment()},
-                                pass_fds=fds, stdin=subprocess.DEVNULL, **options)  # fmt: skip
+                                pass_fds=fds, stdin=subprocess.DEVNULL)  # fmt: skip
 
     def _register(self, index: int, process, ours: socket.socket) -> _Worker:
         connection = multiprocessing.connection.Connection(ours.detach())
@@ -317,7 +318,8 @@ class WorkerPool:
     def _spawn(self) -> _Worker:
         """A worker process of its own (`python -m lugre_jax.sweep.workers FD INDEX
         CACHE_DIR CPU`, not multiprocessing's spawn: that would import the caller's
-        __main__ again), on its end of a socket: a replacement for a worker that died."""
+        __main__ again), on its end of a socket: a pool's only worker, or a replacement
+        for a worker that died."""
         index, ours, theirs, cpu = self._socket()
         process = self._start(self._command(str(theirs.fileno()), str(index),
                                             self.cache_dir or "", "" if cpu is None else str(cpu)),
