@@ -19,6 +19,7 @@ from lugre_jax import cli
 from lugre_jax.sweep import ConfigError, load_config, members, run_sweep
 from lugre_jax.sweep.executors import InProcess
 from lugre_jax.sweep.store import StoreError
+from lugre_jax.sweep.workers import READY_WAIT
 
 SMALL = """
 [sweep]
@@ -291,8 +292,11 @@ def test_cli_sweep_on_workers_matches_in_process(reference_sweep, small_config, 
     run = json.loads((out / "run.json").read_text())
     described = run["executor"]
     assert described["kind"] == "process-pool" and described["workers"] == 2
-    # Waiting for the workers to start is start-up, not solve.
-    assert run["seconds"]["setup"] >= max(described["seconds_to_ready"])
+    # Waiting for the workers to start is start-up, not solve: the first segments wait for
+    # every worker (unless one is READY_WAIT later than the first).
+    ready = described["seconds_to_ready"]
+    waited = max(ready) if max(ready) - min(ready) < READY_WAIT else min(ready)
+    assert run["seconds"]["setup"] >= waited
     table = pd.read_parquet(out / "results.parquet")
     assert list(table["status"]) == list(reference_sweep.table["status"])
     # The workers compile under the same XLA flags and equinox settings as each other, not

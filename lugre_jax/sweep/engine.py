@@ -210,9 +210,9 @@ def run_sweep(
         base = config.base_values()
         stats = _Stats()
         bar = _Progress(members, already, progress)
-        setup_seconds = time.perf_counter() - t0
         _preload(plots)
         solve_started = time.perf_counter()
+        setup_seconds = solve_started - t0
         retried = 0
         try:
             blocks = sampling.blocks(config)

@@ -233,10 +233,12 @@ class _Worker:
         self.solves: dict[str, str] = {}  # its compiled solves: "traced", "file"...
         self.epoch = 0  # raised at each "fresh": answers to earlier requests are dropped
         self.spec: SessionSpec | None = None  # the session it was last asked to open
+        self.started = time.perf_counter()  # when it was last asked for a "ready"
 
     def open(self, spec: SessionSpec) -> None:
         """Ask it to load `spec`'s compiled solve; it answers "ready"."""
         self.ready, self.spec = False, spec
+        self.started = time.perf_counter()  # `seconds_to_ready` counts from here
         self.send(("session", spec))
 
     def send(self, message) -> None:
@@ -246,7 +248,6 @@ class _Worker:
             self.connection.send(message)
         except OSError:  # BrokenPipeError, ConnectionResetError: it died meanwhile
             pass
-        self.started = time.perf_counter()
 
 
 class WorkerPool:
@@ -462,6 +463,7 @@ class WorkerPool:
                     if (rows := lost(worker)) is not None:
                         yield rows
                     worker.ready = False
+                    worker.started = time.perf_counter()
                     worker.send(("fresh",))
             # Members given back by a failure go to whoever is free.
             for worker in self.workers.values():
