@@ -57,15 +57,10 @@ def high_water_kb(pid: int) -> int | None:
 
 def descendants(root: int) -> set[int]:
     """The pids of every living process descended from `root`."""
-    parents = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                stat = (entry / "stat").read_text()
-            except OSError:
-                continue
-            # pid (comm) state ppid ...: comm may hold spaces, so split after its ')'.
-            parents[int(entry.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    from lugre_jax.sweep.workers import parent_pid
+
+    parents = {int(e.name): parent_pid(int(e.name))
+               for e in Path("/proc").iterdir() if e.name.isdigit()}  # fmt: skip
     found, frontier = set(), {root}
     while frontier:
         frontier = {pid for pid, parent in parents.items() if parent in frontier} - found

@@ -20,11 +20,11 @@ serialize_executable`), under a key of this machine's CPU and XLA flags: a proce
 finds it loads it instead of lowering the export again (which imports `scipy.linalg` for
 JAX's LAPACK kernels) and looking it up in the persistent cache, on the path of every
 sweep's start (each worker loads its solve before its first member; `python -m
-benchmarks.worker_start` times both). An
-executable that XLA's persistent cache hands back serializes without its code, so only
-one that XLA compiled is saved: each export is compiled under a module name of its own
-(never found in that cache under another export's name), and an export whose executable
-file is gone is compiled once more under another key.
+benchmarks.worker_start` times both). An executable that XLA's persistent cache hands
+back serializes without its code, so only one that XLA compiled is saved: each export is
+compiled under a module name of its own (never found in that cache under another
+export's name), and an export whose executable file is gone is compiled once more under
+another key.
 
 Where export is not possible (callbacks from equinox's runtime checks, which
 `EQX_ON_ERROR=nan` turns off; equinox reads it once, at import), the plain `jit` path is
@@ -190,12 +190,12 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
     try:
         # The common case, without waiting for the lock (other processes may be loading
         # too; both files are replaced atomically): the export and its executable exist.
-        if executable.exists() and path.exists():
-            traced = jax.export.deserialize(bytearray(path.read_bytes()))
-            if loaded := _load_executable(executable, traced):
-                origins.setdefault(path.name, "executable")
-                return loaded
+        # Else again under the lock, which another process may have held to write them.
+        if loaded := _load_saved(path, executable):
+            return loaded
         with _turn(path):
+            if loaded := _load_saved(path, executable):
+                return loaded
             if path.exists():
                 data = path.read_bytes()
                 origin = "file"
@@ -204,9 +204,6 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
                 _write(path, data)
                 origin = None  # set by `_trace_or_fetch`
             traced = jax.export.deserialize(bytearray(data))
-            if origin == "file" and (loaded := _load_executable(executable, traced)):
-                origins.setdefault(path.name, "executable")
-                return loaded
             if origin:
                 origins.setdefault(path.name, origin)
             with _cache_hits() as hits:
@@ -268,16 +265,21 @@ def _cache_hits():
         jax.monitoring.unregister_event_listener(listen)
 
 
-def _load_executable(path: Path, traced):
-    """The executable saved at `path` (None: none, or not loadable here)."""
-    if not path.exists():
+def _load_saved(path: Path, executable: Path):
+    """The export at `path` as its saved `executable` (None: either file is missing, or
+    the executable is not loadable here)."""
+    if not (executable.exists() and path.exists()):
         return None
+    import jax
     from jax.experimental.serialize_executable import deserialize_and_load
 
+    traced = jax.export.deserialize(bytearray(path.read_bytes()))
     try:
-        return deserialize_and_load(path.read_bytes(), traced.in_tree, traced.out_tree)
+        loaded = deserialize_and_load(executable.read_bytes(), traced.in_tree, traced.out_tree)
     except Exception:  # noqa: BLE001 - a stale or damaged file: compile instead
         return None
+    origins.setdefault(path.name, "executable")
+    return loaded
 
 
 def _save_executable(path: Path, compiled, traced) -> None:

@@ -458,15 +458,10 @@ def test_members_are_generated_block_by_block_as_at_once(small_config):
 
 def _children(pid: int) -> list[int]:
     """The live child processes of `pid` (from /proc)."""
-    out = []
-    for entry in Path("/proc").iterdir():
-        try:
-            state, ppid = (entry / "stat").read_text().rsplit(")", 1)[1].split()[:2]
-        except (OSError, ValueError):
-            continue
-        if int(ppid) == pid and state != "Z":
-            out.append(int(entry.name))
-    return out
+    from lugre_jax.sweep.workers import parent_pid
+
+    return [int(e.name) for e in Path("/proc").iterdir()
+            if e.name.isdigit() and parent_pid(int(e.name)) == pid]  # fmt: skip
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="workers are forked on Linux")

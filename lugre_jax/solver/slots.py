@@ -147,6 +147,7 @@ def output_columns(layout: Layout) -> tuple[str, ...]:
         names += tuple(derivative_name(m, p) for m in metrics for p in wrt)
     return names
 
+
 def state_size(structure: Structure) -> int:
     """Leaves of the solver's state: FusedKvaerno3 keeps f at the start of the step (one per
     state); others are asked (which imports diffrax)."""

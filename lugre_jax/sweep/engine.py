@@ -39,10 +39,6 @@ class SweepInterrupted(Exception):
         )
 
 
-# A Dask task's segment: at least this many loads of its slots (`_segment_sizes`).
-DASK_SLOT_LOADS = 4
-
-
 class WriteFailed(Exception):
     """A result could not be written (a full disk, a lost mount): what was saved stays."""
 
@@ -115,7 +111,7 @@ def _save(store: SweepStore, pass_name: str, rows: Rows) -> None:
         raise WriteFailed(f"writing {store.parts_dir} failed: {exc}") from exc
 
 
-def _preload(plots: bool) -> threading.Thread:
+def _preload(plots: bool) -> None:
     """Import, in the background, what the sweep needs once solved (pyarrow for its parts,
     pandas for its table, matplotlib for its figure: ~0.7 s of CPU), while the workers
     start (a core is idle while JAX is imported) or solve: else it all comes after them."""
@@ -127,9 +123,7 @@ def _preload(plots: bool) -> threading.Thread:
         if plots:
             from .. import plots as plots_mod  # noqa: F401
 
-    thread = threading.Thread(target=run, name="lugre-jax-preload", daemon=True)
-    thread.start()
-    return thread
+    threading.Thread(target=run, name="lugre-jax-preload", daemon=True).start()
 
 
 def _solve_pass(executor, spec, segments, store, pass_name, bar, stats) -> None:
@@ -302,6 +296,10 @@ def run_sweep(
         return SweepResult(table, run, store)
     finally:
         store.release()
+
+
+# A Dask task's segment: at least this many loads of its slots (`_segment_sizes`).
+DASK_SLOT_LOADS = 4
 
 
 def _segment_sizes(executor, spec: SessionSpec) -> dict[str, int]:

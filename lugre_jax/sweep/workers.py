@@ -47,14 +47,12 @@ MAX_RESPAWNS = 8  # per run: a machine that keeps killing workers is not worth f
 
 
 def _preload() -> None:
-    """What a worker imports to load a compiled solve: JAX (its backend starts later)."""
-    import jax  # noqa: F401
+    """What a worker imports to load a compiled solve, beyond this module's own imports:
+    JAX (its backend starts later, at the first computation)."""
     import jax.experimental.serialize_executable  # noqa: F401
 
     from .. import compiled  # noqa: F401
     from ..solver import slots_compiled  # noqa: F401
-    from .executors import solve_alone  # noqa: F401
-    from .session import Session  # noqa: F401
 
 
 def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) -> None:
@@ -75,7 +73,6 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
             os.sched_setaffinity(0, {cpu})
         except OSError:
             pass
-    _preload()
     from .. import compiled
     from ..runtime import configure
     from .executors import solve_alone
@@ -165,6 +162,18 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
+def parent_pid(pid: int) -> int | None:
+    """The parent of process `pid`, if it is alive (not a zombie); None if not (Linux's
+    /proc)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    # pid (comm) state ppid ...: comm may hold spaces, so split after its ')'.
+    state, ppid = stat.rsplit(")", 1)[1].split()[:2]
+    return None if state == "Z" else int(ppid)
+
+
 class _Zygote:
     """The process that forked some of the workers (`zygote_main`), and their pids."""
 
@@ -175,13 +184,24 @@ class _Zygote:
     def pid(self, index: int) -> int | None:
         """The pid of worker `index` (read from the zygote's report, which comes as soon
         as it has forked them); None if the zygote died first."""
-        while index not in self.pids:
+        while index not in self.pids and not self.report.closed:
             line = self.report.readline()
             if not line:
                 return None
             worker, pid = line.split()
             self.pids[int(worker)] = int(pid)
-        return self.pids[index]
+        return self.pids.get(index)
+
+    def end(self, kill: bool = False) -> None:
+        """Wait for it to exit once its workers have (`kill`: do not wait), then kill it
+        (its workers die with it: `_die_with_parent`); the pids it reported stay known."""
+        try:
+            self.process.wait(timeout=0 if kill else 5)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        self.pids.update((int(w), int(p)) for w, p in (line.split() for line in self.report))
+        self.report.close()
 
 
 class _Forked:
@@ -195,12 +215,7 @@ class _Forked:
         """Whether the worker's pid is still the worker: a live child of the zygote (a pid
         is free for reuse once the zygote has reaped it)."""
         pid = self.zygote.pid(self.index)
-        try:
-            stat = Path(f"/proc/{pid}/stat").read_text()
-        except (OSError, TypeError):
-            return False
-        state, ppid = stat.rsplit(")", 1)[1].split()[:2]
-        return state != "Z" and int(ppid) == self.zygote.process.pid
+        return pid is not None and parent_pid(pid) == self.zygote.process.pid
 
     def kill(self) -> None:
         if self._alive():
@@ -507,28 +522,21 @@ class WorkerPool:
                 worker.process.kill()
                 worker.process.wait()
             worker.connection.close()
-        self._end_zygote()
+        if self._zygote is not None:
+            self._zygote.end()
 
     def terminate(self) -> None:
         self._closed = True
+        # The zygote first: its workers die with it, and a zygote still importing JAX would
+        # otherwise keep `_Forked.kill` waiting for its report of their pids.
+        if self._zygote is not None:
+            self._zygote.end(kill=True)
         for worker in self.workers.values():
             worker.process.kill()
         for worker in self.workers.values():
             worker.process.wait(timeout=10)
             worker.connection.close()
-        self._end_zygote()
 
-    def _end_zygote(self) -> None:
-        """It exits once its workers have: wait for it, or kill it (its workers die with
-        it: `_die_with_parent`)."""
-        if self._zygote is not None:
-            process = self._zygote.process
-            try:
-                process.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-            self._zygote.report.close()
 
     def describe(self) -> dict[str, Any]:
         return {"kind": "process-pool", "workers": self.size, "pinned": self.pin
