@@ -5,7 +5,7 @@
 The four-parameter members (`lugre_jax.bench.members`, t1 = 1.5 s), each variant solved as
 a sweep's worker solves them (`lugre_jax.bench.solvers.engine`: the slot loop over the
 cost-ordered queue, then the second pass for members out of steps), all compiled first,
-then timed in alternating rounds (medians). Variants of the sweep defaults (FusedKvaerno3,
+then timed in alternating rounds (medians). Variants of the sweep defaults (FusedKvaerno4,
 rtol = atol = 1e-6, PI control 0.3/0.3, κ 0.1, 256 slots, max_steps 2048): tolerance,
 step-size control and κ (numbers: the same compiled loop), the number of slots, the step
 budget and the solver (new compiles). Accuracy: the worst relative error of v(t1) against
@@ -32,9 +32,12 @@ VARIANTS = [
     ({"rtol": 1e-5, "atol": 1e-5}, False),
     ({"pcoeff": 0.0, "icoeff": 1.0}, False),  # diffrax's default I-control
     ({"kappa": 0.01}, False),  # diffrax's κ
+    ({"width": 64}, True),
     ({"width": 128}, True),
     ({"width": 512}, True),
     ({"max_steps": 4096}, True),
+    ({"solver": "FusedKvaerno3"}, True),
+    ({"solver": "FusedKvaerno5"}, True),
     ({"solver": "Kvaerno5"}, True),
 ]
 

@@ -42,7 +42,7 @@ import numpy as np
 
 from lugre_jax.bench.members import four_param_members, median_time, sweep_config
 
-SOLVERS = ("FusedKvaerno3", "Kvaerno3")
+SOLVERS = ("FusedKvaerno3", "FusedKvaerno4", "Kvaerno3", "Kvaerno4")
 WARMUP_STEPS = 64  # controlled steps from rest to the bare step's mid-transient points
 TINY = 1e-300  # feedback: changes no value, but each iteration depends on the last
 
@@ -163,7 +163,7 @@ def main(argv=None) -> int:
     parser.add_argument("--members", type=int, default=2048)
     parser.add_argument("--reps", type=int, default=500, help="iterations of a bare loop")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--solvers", nargs="+", default=SOLVERS, choices=SOLVERS)
+    parser.add_argument("--solvers", nargs="+", default=SOLVERS[:2], choices=SOLVERS)
     parser.add_argument("--linear-solver", default="cylinder", choices=["cylinder", "small", "lu"])
     parser.add_argument("--quick", action="store_true", help="width 64, 256 members, 1 repeat")
     args = parser.parse_args(argv)

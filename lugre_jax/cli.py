@@ -276,7 +276,8 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-_SOLVERS = ("FusedKvaerno3", "Kvaerno3", "Kvaerno4", "Kvaerno5")  # settings.SOLVER_NAMES
+_SOLVERS = ("FusedKvaerno3", "FusedKvaerno4", "FusedKvaerno5", "Kvaerno3", "Kvaerno4",
+            "Kvaerno5")  # settings.SOLVER_NAMES
 _FRICTIONS = ("lugre", "coulomb", "stribeck", "dahl")  # names.FRICTION_MODELS
 
 

@@ -1,23 +1,34 @@
-"""Kvaerno's 3/2 ESDIRK as one fused diffrax solver: the sweeps' default step.
+"""diffrax's Kvaerno ESDIRK methods as fused diffrax solvers: the sweeps' default step.
 
-diffrax's `Kvaerno3` runs its stages in a loop over a generic Butcher tableau and each
-implicit stage as an optimistix root find (a while loop of chord iterations). Under `vmap`
-every one of those loops is batched, and tracing the nested loops through JAX's batching
-rules is most of a cold compile. Here the same method (the same tableau, predictor,
-linearization point, chord iteration and convergence test as diffrax's `Kvaerno3` with
-`VeryChord`) is written out: three implicit stages, each exactly two chord iterations,
-no inner loop at all. Measured (2026-12-12, chunks of 256, alternating): trace + compile
-9.4-9.7 s against 15.4-17.0 s (fresh processes); a batch step with the sweep's metrics
-0.6-0.85× the cost, but sporadic rejections raise the lockstep: the
-sweep's solve of the bench's 1024 members ran 1.00-1.05× as fast.
+diffrax's `Kvaerno3/4/5` run their stages in a loop over a generic Butcher tableau and
+each implicit stage as an optimistix root find (a while loop of chord iterations). Under
+`vmap` every one of those loops is batched, and tracing the nested loops through JAX's
+batching rules is most of a cold compile. Here the same methods (diffrax's own tableaus,
+predictors, linearization point, chord iteration and convergence test, as `Kvaerno*` with
+`VeryChord`) are written out: each implicit stage exactly two chord iterations, no inner
+loop at all. Measured (2026-12-12, chunks of 256, alternating): trace + compile 9.4-9.7 s
+against 15.4-17.0 s for `Kvaerno3` (fresh processes).
 
-The one difference from diffrax: where two chord iterations have not converged, diffrax
-iterates on (up to 10 times) and this solver rejects the step instead (its error estimate
-is set to infinity, so the step-size controller retries with a smaller step, as diffrax
-does when its root find fails). With diffrax's κ = 0.01 that cost 4% more steps than
-diffrax on the bench's 1024 members (609 against 583 on average); `solve.py` gives this
-solver κ = 0.1 (Hairer & Wanner's range is 0.01-0.1): 551 steps, the same worst plateau
-error (5.1e-6). `python -m benchmarks.fused_vs_diffrax` measures both side by side.
+Two differences from diffrax's convergence test:
+- where two chord iterations have not converged, diffrax iterates on (up to 10 times) and
+  this solver rejects the step instead (its error estimate is set to infinity, so the
+  step-size controller retries with a smaller step, as diffrax does when its root find
+  fails). With diffrax's κ = 0.01 that cost FusedKvaerno3 4% more steps than diffrax on the
+  bench's 1024 members (609 against 583 on average); `settings.DEFAULT_KAPPA` gives these
+  solvers κ = 0.1 (Hairer & Wanner's range is 0.01-0.1).
+- an increment below `NEGLIGIBLE` (in units of the tolerance) is converged, whatever the
+  rate of the last two increments. VeryChord's test, remaining error ≈ increment · rate /
+  (1 − rate) < κ, already holds there for every rate below 0.99; the rule differs only where
+  the measured rate is ≥ 0.99, and at increments a thousand times below the tolerance that
+  rate is rounding noise. On the plateau (f ≈ 0, steps at `dt_max`) the rate test rejected
+  such converged steps at random: FusedKvaerno4 took up to 1,843 steps for members that
+  need 334, FusedKvaerno3 2% more steps on average (the bench's 1024 members). The same
+  steps with the threshold at 1e-4 or 1e-2.
+
+`FusedKvaerno4` (4/3, four implicit stages) is the sweeps' default: on the bench's 1024
+members at rtol = atol = 1e-6 it takes 339 steps on average against FusedKvaerno3's 552, at
+1.3× the cost a step, and the same worst plateau error (5.2e-6 against 5.3e-6);
+`benchmarks/engine_variants.py` compares them.
 
 Derivatives: the Newton matrix is a constant of the step (`stop_gradient`), so a tangent
 goes through the same two chord iterations as the state, converging to the stage's
@@ -30,30 +41,34 @@ from __future__ import annotations
 from typing import ClassVar
 
 import diffrax
-import diffrax._solver.kvaerno3 as _kvaerno3  # private: the tableau; diffrax is pinned
 import jax
 import jax.numpy as jnp
 import lineax as lx
-import numpy as np
 import optimistix as optx
 from diffrax._local_interpolation import ThirdOrderHermitePolynomialInterpolation
 
-# Kvaerno (2004) 3/2: diffrax's own tableau (so the method cannot drift from its Kvaerno3):
-# the implicit stages' rows, their predictors (from the earlier stages' f), γ, the times
-# and the solution and error weights.
-_TABLEAU = _kvaerno3._kvaerno3_tableau
-_A = tuple(tuple(float(a) for a in row) for row in _TABLEAU.a_lower)
-_PREDICT = tuple(tuple(float(a) for a in row) for row in _TABLEAU.a_predictor)
-_G = float(_TABLEAU.a_diagonal[1])
-_C = tuple(float(c) for c in _TABLEAU.c)
-_B_SOL = tuple(float(b) for b in _TABLEAU.b_sol)  # stiffly accurate: the last stage's state
-_B_ERROR = tuple(float(b) for b in _TABLEAU.b_error)
+
+class _Tableau:
+    """A Kvaerno tableau of diffrax's as Python floats (so the method cannot drift from
+    diffrax's): the implicit stages' rows, their predictors (from the earlier stages' f),
+    γ, the times and the solution and error weights."""
+
+    def __init__(self, tableau):
+        self.a = tuple(tuple(float(a) for a in row) for row in tableau.a_lower)
+        self.predict = tuple(tuple(float(a) for a in row) for row in tableau.a_predictor)
+        self.gamma = float(tableau.a_diagonal[1])
+        self.c = tuple(float(c) for c in tableau.c)
+        self.b_sol = tuple(float(b) for b in tableau.b_sol)  # stiffly accurate: the last stage
+        self.b_error = tuple(float(b) for b in tableau.b_error)
+
+
 _CHORD_ITERATIONS = 2
-_RESOLUTION = 10 ** (2 - np.finfo(np.float64).precision)  # as VeryChord's `_small`
+NEGLIGIBLE = 1e-3  # a chord increment this far below the tolerance: converged (see above)
 
 
-class FusedKvaerno3(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolver):
-    """Kvaerno3 with its stages and chord iterations unrolled (see the module docstring).
+class _FusedKvaerno(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolver):
+    """A Kvaerno method with its stages and chord iterations unrolled (see the module
+    docstring); `tableau` and `method_order` are set by each method's class.
 
     `root_finder` is a `diffrax.VeryChord` for its tolerances (set from the step-size
     controller by `with_stepsize_controller_tols`), `kappa`, `norm` and `linear_solver`
@@ -66,9 +81,12 @@ class FusedKvaerno3(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
     root_finder: optx.AbstractRootFinder
     root_find_max_steps: int = _CHORD_ITERATIONS  # fixed: the iterations are unrolled
 
+    tableau: ClassVar[_Tableau]
+    method_order: ClassVar[int]
+
     def order(self, terms):
         del terms
-        return 3
+        return self.method_order
 
     def init(self, terms, t0, t1, y0, args):
         del t1
@@ -95,31 +113,35 @@ class FusedKvaerno3(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
         f0 = jnp.where(made_jump, f(t0, y0v), jnp.stack(jax.tree.leaves(solver_state)))
         h = t1 - t0
         # Linearized once per step at the first implicit stage's predictor, as diffrax.
-        jac = jax.jacfwd(lambda y: f(t0 + _C[0] * h, y))(y0v + 2 * _G * h * f0)
-        newton = jnp.eye(y0v.shape[0]) - _G * h * jax.lax.stop_gradient(jac)
+        tab = self.tableau
+        g = tab.gamma
+        start = y0v + (tab.a[0][0] + g * tab.predict[0][0]) * h * f0
+        jac = jax.jacfwd(lambda y: f(t0 + tab.c[0] * h, y))(start)
+        newton = jnp.eye(y0v.shape[0]) - g * h * jax.lax.stop_gradient(jac)
         factored = solver.init(lx.MatrixLinearOperator(newton), {})
 
         fs = [f0]
         converged = jnp.array(True)
-        for a, predict, c in zip(_A, _PREDICT, _C, strict=True):
+        for a, predict, c in zip(tab.a, tab.predict, tab.c, strict=True):
             ti = t1 if c == 1 else t0 + c * h
             partial = y0v + h * sum(aj * fj for aj, fj in zip(a, fs, strict=False))
             fi = sum(pj * fj for pj, fj in zip(predict, fs, strict=False))
             sizes = []
             for _ in range(_CHORD_ITERATIONS):
-                residual = fi - f(ti, partial + _G * h * fi)
+                residual = fi - f(ti, partial + g * h * fi)
                 diff = solver.compute(factored, residual, {})[0]
                 fi = fi - diff
                 sizes.append(chord.norm(diff / (chord.atol + chord.rtol * jnp.abs(fi))))
             # VeryChord's test after its second iteration: the predicted remaining error
-            # (increment · rate / (1 − rate)) below κ, in units of the tolerance.
+            # (increment · rate / (1 − rate)) below κ, in units of the tolerance; or an
+            # increment too small for its rate to mean anything (the module docstring).
             rate = sizes[-1] / sizes[-2]
             remaining = sizes[-1] * rate / (1 - rate)
-            converged &= (sizes[-1] < _RESOLUTION) | ((remaining > 0) & (remaining < chord.kappa))
+            converged &= (sizes[-1] < NEGLIGIBLE) | ((remaining > 0) & (remaining < chord.kappa))
             fs.append(fi)
 
-        y1v = y0v + h * sum(b * fj for b, fj in zip(_B_SOL, fs, strict=True))
-        error = h * sum(b * fj for b, fj in zip(_B_ERROR, fs, strict=True))
+        y1v = y0v + h * sum(b * fj for b, fj in zip(tab.b_sol, fs, strict=True))
+        error = h * sum(b * fj for b, fj in zip(tab.b_error, fs, strict=True))
         error = jnp.where(converged, error, jnp.inf)  # not converged: reject, smaller step
         ks = h * jnp.stack(fs)  # (stages, n)
 
@@ -129,3 +151,24 @@ class FusedKvaerno3(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
         y1 = tree(y1v)
         dense_info = dict(y0=y0, y1=y1, k=tree(ks))
         return y1, tree(error), dense_info, tree(fs[-1]), diffrax.RESULTS.successful
+
+
+class FusedKvaerno3(_FusedKvaerno):
+    """Kvaerno's 3/2 method (diffrax's `Kvaerno3`), fused: 3 implicit stages."""
+
+    tableau: ClassVar[_Tableau] = _Tableau(diffrax.Kvaerno3.tableau)
+    method_order: ClassVar[int] = 3
+
+
+class FusedKvaerno4(_FusedKvaerno):
+    """Kvaerno's 4/3 method (diffrax's `Kvaerno4`), fused: 4 implicit stages."""
+
+    tableau: ClassVar[_Tableau] = _Tableau(diffrax.Kvaerno4.tableau)
+    method_order: ClassVar[int] = 4
+
+
+class FusedKvaerno5(_FusedKvaerno):
+    """Kvaerno's 5/4 method (diffrax's `Kvaerno5`), fused: 6 implicit stages."""
+
+    tableau: ClassVar[_Tableau] = _Tableau(diffrax.Kvaerno5.tableau)
+    method_order: ClassVar[int] = 5

@@ -172,7 +172,10 @@ def build(layout: Layout):
         limit = numbers.stop_fraction * cylinder.stroke(p)
         x0, x1 = ends[0, 0], ends[0, 1]
         crossed = keep & (x0 - limit <= 0) & (x1 - limit > 0)
-        s = _event_root(*ends[0], limit)
+        # The root find only in iterations where some slot's stroke ends (a conditional on
+        # the whole batch, so XLA skips it; its operands are a few rows, not the buffers).
+        s = jax.lax.cond(jnp.any(crossed), lambda e, lim: _event_root(*e, lim),
+                         lambda e, lim: jnp.ones_like(lim), ends[0], limit)  # fmt: skip
         t_event = t_prev + s * (t_next - t_prev)
         y_point = jnp.where(crossed, _interpolant(s, *(ends[:, j] for j in range(4))),
                             ends[:, 1])  # fmt: skip

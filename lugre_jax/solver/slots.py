@@ -151,7 +151,7 @@ def output_columns(layout: Layout) -> tuple[str, ...]:
 def state_size(structure: Structure) -> int:
     """Leaves of the solver's state: FusedKvaerno3 keeps f at the start of the step (one per
     state); others are asked (which imports diffrax)."""
-    if structure.solver == "FusedKvaerno3":
+    if structure.solver.startswith("Fused"):
         return 4
     from .solver_state import SolverState
 

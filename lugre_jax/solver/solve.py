@@ -19,13 +19,15 @@ import optimistix as optx
 
 from ..model import cylinder, friction
 from ..model.params import Params
-from .fused import FusedKvaerno3
+from .fused import FusedKvaerno3, FusedKvaerno4, FusedKvaerno5
 from .linsolve import CylinderSolve, SmallInverse
 from .settings import Numbers, Structure
 from .status import Status
 
 SOLVERS = {
     "FusedKvaerno3": FusedKvaerno3,
+    "FusedKvaerno4": FusedKvaerno4,
+    "FusedKvaerno5": FusedKvaerno5,
     "Kvaerno3": diffrax.Kvaerno3,
     "Kvaerno4": diffrax.Kvaerno4,
     "Kvaerno5": diffrax.Kvaerno5,
@@ -72,7 +74,7 @@ def make_solver(structure: Structure, numbers: Numbers, *, forward: bool = False
         kappa=numbers.kappa,
         linear_solver=LINEAR_SOLVERS[structure.linear_solver](),
     )
-    kind = {"scan_kind": "lax"} if forward and structure.solver != "FusedKvaerno3" else {}
+    kind = {"scan_kind": "lax"} if forward and not structure.solver.startswith("Fused") else {}
     return SOLVERS[structure.solver](root_finder=root_finder, **kind)
 
 

@@ -248,15 +248,16 @@ def parse_simulation(path, table: dict) -> SolverSettings:
             (number(path, "simulation.gates", a), number(path, "simulation.gates", b))
             for a, b in gates
         )
-    # Sweep defaults, chosen by `benchmarks/` on the four-parameter ranges: Kvaerno3 at
+    # Sweep defaults, chosen by `benchmarks/` on the four-parameter ranges: Kvaerno4 at
     # rtol = atol = 1e-6 is the cheapest variant whose worst v(t1) error against a tight
-    # reference stays below 1e-5 (Kvaerno5 costs 1.8×), written out as one fused step
-    # (`fused.py`: the same method, compiled faster). No uniform samples: metrics come
-    # from the solver's steps. The first pass bounds a stuck member's cost; its budget of
-    # 2048 steps (the four-parameter members need at most ~1500 at t1 = 2 s) measured 1.1×
-    # the members/s of 4096, since every metric reduces over the (max_steps + 1) saved
-    # steps; members that need more are retried with `retry_max_steps`.
-    kw.setdefault("solver", "FusedKvaerno3")
+    # reference stays below 1e-5 (FusedKvaerno3 costs 1.3×, FusedKvaerno5 1.4×), written
+    # out as one fused step (`fused.py`: the same method, compiled faster). No uniform
+    # samples: metrics come from the solver's steps. The first pass bounds a stuck
+    # member's cost; its budget of 2048 steps (the four-parameter members need at most
+    # ~1500 at t1 = 2 s) measured 1.1× the members/s of 4096, since every metric reduces
+    # over the (max_steps + 1) saved steps; members that need more are retried with
+    # `retry_max_steps`.
+    kw.setdefault("solver", "FusedKvaerno4")
     kw.setdefault("n_save", 0)
     kw.setdefault("max_steps", 2048)
     try:
