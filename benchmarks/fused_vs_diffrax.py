@@ -1,4 +1,4 @@
-"""FusedKvaerno3 (the sweep default) against diffrax's Kvaerno3, side by side.
+"""FusedKvaerno3 (the fused form of Kvaerno3) against diffrax's Kvaerno3, side by side.
 
     .venv/bin/python -m benchmarks.fused_vs_diffrax [--members 1024] [--rounds 4] [--cold 2]
         [--paths slots chunks] [--quick]

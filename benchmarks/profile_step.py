@@ -1,7 +1,8 @@
 """Where the slot loop's per-step cost goes: one iteration of it against a bare solver step.
 
     .venv/bin/python -m benchmarks.profile_step [--width 256] [--members 2048]
-        [--repeats 3] [--solvers FusedKvaerno3 Kvaerno3] [--linear-solver cylinder] [--quick]
+        [--repeats 3] [--solvers FusedKvaerno3 FusedKvaerno4 ...] [--linear-solver cylinder]
+        [--quick]
 
 At one width W (slots of the loop, lanes of a `vmap`), the sweep's settings (t1 = 1.5 s,
 rtol = atol = 1e-6, max_steps 2048, n_save 0, the solver and Newton linear solver as
@@ -9,7 +10,7 @@ given) and the four-parameter members (`lugre_jax.bench.members`), for each solv
 lane and iteration (an iteration: one attempted step in each of the W lanes) of:
 
 - `vector field`: one evaluation of the scaled vector field (`solve.term`);
-- `step`: the solver's bare `step` (diffrax's `Kvaerno3`, or `FusedKvaerno3`, built by
+- `step`: the solver's bare `step` (diffrax's `Kvaerno3`/`Kvaerno4`, or a fused one, built by
   `solve.make_solver`), `vmap`-ed, repeated at fixed mid-transient points: each lane's
   last accepted step (its start, size and solver state) in 64 controlled steps from rest;
 - `step + controller`: the same step followed by diffrax's `PIDController.adapt_step_size`
