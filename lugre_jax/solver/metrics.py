@@ -75,13 +75,29 @@ def crossing_time(t0, x0, v0, t1, x1, v1, level):
 def settle_time(ts, vs, v_end):
     """The last time v leaves the ±`SETTLE_BAND` band around `v_end` (linear between the
     points `ts`, `vs`, whose entries after the end hold `v_end`); 0 if it never does."""
-    band = SETTLE_BAND * jnp.abs(v_end)
+    band = settle_band(v_end)
     deviation = jnp.abs(vs - v_end)
-    outside = deviation > band
-    n = ts.shape[-1]
-    k = jnp.clip(n - 1 - jnp.argmax(outside[::-1]), 0, n - 2)
-    frac = jnp.clip(safe_div(deviation[k] - band, deviation[k] - deviation[k + 1]), 0.0, 1.0)
-    return jnp.where(jnp.any(outside), ts[k] + frac * (ts[k + 1] - ts[k]), ts[0])
+    last = last_outside(deviation, band)
+    k = jnp.clip(last, 0, ts.shape[-1] - 2)
+    exit_time = band_exit(ts[k], ts[k + 1], deviation[k], deviation[k + 1], band)
+    return jnp.where(last >= 0, exit_time, ts[0])
+
+
+def settle_band(v_end):
+    return SETTLE_BAND * jnp.abs(v_end)
+
+
+def last_outside(deviation, band):
+    """The last index where `deviation` exceeds `band`, -1 where none does (the maximum
+    of the indices outside: a plain reduction, where an argmax over the reversed array
+    cost twice as much)."""
+    index = jnp.arange(deviation.shape[-1])
+    return jnp.max(jnp.where(deviation > band, index, -1), axis=-1)
+
+
+def band_exit(t0, t1, d0, d1, band):
+    """Where the deviation, linear from d0 at t0 to d1 at t1, comes back to `band`."""
+    return t0 + jnp.clip(safe_div(d0 - band, d0 - d1), 0.0, 1.0) * (t1 - t0)
 
 
 def settled(v_max_tail, v_min_tail, v_end):

@@ -91,6 +91,30 @@ def _event_root_jvp(primals, tangents):
     return s, jnp.where((s > 0) & (s < 1), -metrics_mod.safe_div(d_value, slope), 0.0)
 
 
+def settle_time_of_history(history_t, history_v, accepted, t_end, v_end):
+    """`metrics.settle_time` of one member's points (rest at 0, then its `accepted` points:
+    the first columns of its history, then (t_end, v_end) held), without building them:
+    the deviation over the history's columns, the two points around the exit read alone.
+    Equal to it bit for bit (tested); built, the points were half the cost of finalizing
+    16 slots (measured)."""
+    band = metrics_mod.settle_band(v_end)
+    columns = history_v.shape[-1]
+    deviation = jnp.where(jnp.arange(columns) < accepted, jnp.abs(history_v - v_end), 0.0)
+    in_history = metrics_mod.last_outside(deviation, band)  # column c is point c + 1
+    last = jnp.where(in_history >= 0, in_history + 1, jnp.where(jnp.abs(v_end) > band, 0, -1))
+    k = jnp.clip(last, 0, columns - 1)
+
+    def point(j):
+        c = jnp.clip(j - 1, 0, columns - 1)
+        held = j - 1 >= accepted
+        t = jnp.where(j == 0, 0.0, jnp.where(held, t_end, history_t[c]))
+        v = jnp.where(j == 0, 0.0, jnp.where(held, v_end, history_v[c]))
+        return t, jnp.abs(v - v_end)
+
+    (t0, d0), (t1, d1) = point(k), point(k + 1)
+    return jnp.where(last >= 0, metrics_mod.band_exit(t0, t1, d0, d1, band), 0.0)
+
+
 def build(layout: Layout):
     """The loop of `layout`: a pure function (slots, queue, numbers, drain, delta) →
     (slots, finished). `delta` (name → scalar, for some names): added to every slot's
@@ -264,12 +288,7 @@ def build(layout: Layout):
         status = fl[flags["status"]][0].astype(jnp.int32)
         t_end, y_end = last[0], tuple(last[1:])
         v_end = y_end[1]
-        # t_settle over the points 0 (rest), 1..accepted, the later columns held at the end.
-        real = jnp.arange(max_steps + 1) <= counts[ACCEPTED][:, None]
-        rest = jnp.zeros((lanes, 1))
         history_t, history_v = slots.history[0, index], slots.history[1, index]
-        ts = jnp.where(real, jnp.concatenate([rest, history_t], axis=1), t_end[:, None])
-        vs = jnp.where(real, jnp.concatenate([rest, history_v], axis=1), v_end[:, None])
 
         def peak(tag, c):
             top, before, after = (tr[tracks[tag + part]] for part in ("_top", "_before", "_after"))
@@ -291,7 +310,8 @@ def build(layout: Layout):
             is_settled=metrics_mod.settled(fl[flags["tail_max"]][0], fl[flags["tail_min"]][0],
                                            v_end),
             v_peak=v_peak, t_peak=t_peak, p2_peak=p2_peak,
-            t_settle=jax.vmap(metrics_mod.settle_time)(ts, vs, v_end),
+            t_settle=jax.vmap(settle_time_of_history)(history_t, history_v, counts[ACCEPTED],
+                                                      t_end, v_end),
             gate_times=[(crossings[2 * i], crossings[2 * i + 1])
                         for i in range(structure.n_gates)],
             gates=numbers.gates,
