@@ -100,7 +100,7 @@ class _FusedKvaerno(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
         solver = chord.linear_solver
         leaves, treedef = jax.tree.flatten(y0)
         if any(jnp.ndim(leaf) != 0 for leaf in leaves):
-            raise ValueError("FusedKvaerno3 expects a state of scalars")
+            raise ValueError(f"{type(self).__name__} expects a state of scalars")
 
         def f(t, y):  # the vector field on the flat (n,) state
             out = terms.vf(t, jax.tree.unflatten(treedef, list(y)), args)
