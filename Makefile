@@ -18,11 +18,12 @@ $(STAMP): pyproject.toml constraints.txt
 
 # The main job: 4096 members with d v_plateau / d(m, C, E, sigma0) each, then its report
 # (DIR/report/report.md). A rerun continues an interrupted sweep (--resume), or just
-# re-assembles the table of a finished one.
+# re-assembles the table of a finished one; after the config (or a default) changed, it
+# starts the sweep over (--replace).
 SWEEP_OUT := results/four_params
 run: setup
 	$(BIN)/lugre-jax sweep sweeps/four_params.toml --out $(SWEEP_OUT) \
-		$(if $(wildcard $(SWEEP_OUT)/manifest.json),--resume,)
+		$(if $(wildcard $(SWEEP_OUT)/manifest.json),--resume --replace,)
 	$(BIN)/lugre-jax report $(SWEEP_OUT)
 
 reproduce: setup

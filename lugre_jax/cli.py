@@ -205,7 +205,8 @@ def cmd_sweep(args) -> int:
 
         # Check the config and DIR before reaching out to a cluster.
         sampling.check(config)
-        SweepStore(args.out).check(config.sha256(), sampling.count(config), resume=args.resume)
+        SweepStore(args.out).check(config.sha256(), sampling.count(config), resume=args.resume,
+                                   replace=args.replace)  # fmt: skip
         executor = make_executor(0, scheduler=args.scheduler)
         for worker, problems in executor.problems.items():
             for problem in problems:
@@ -216,8 +217,9 @@ def cmd_sweep(args) -> int:
 
         configure()  # this process solves: float64, the compilation cache
     try:
-        result = run_sweep(config, args.out, resume=args.resume, executor=executor,
-                           progress=not args.no_progress, plots=not args.no_plots)  # fmt: skip
+        result = run_sweep(config, args.out, resume=args.resume, replace=args.replace,
+                           executor=executor, progress=not args.no_progress,
+                           plots=not args.no_plots)  # fmt: skip
     finally:
         if executor is not None:
             executor.close()
@@ -229,8 +231,8 @@ def cmd_sweep(args) -> int:
         speed = "all members were already solved"
     print(f"{run['members']} members in {run['wall_seconds']:.1f} s ({speed}); status: {counts}")
     wrote = [run["results"], str(result.store.run_path)]
-    if (result.store.root / "global_sensitivity.json").exists():
-        wrote.append(str(result.store.root / "global_sensitivity.json"))
+    if result.store.global_path.exists():
+        wrote.append(str(result.store.global_path))
     if not args.no_plots and result.store.plots_dir.exists():
         wrote.append(f"{result.store.plots_dir}/")
     print("wrote " + ", ".join(wrote))
@@ -315,6 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", required=True, metavar="DIR", help="output directory")
     sw.add_argument("--resume", action="store_true",
                     help="continue a sweep interrupted in DIR (every member exactly once)")
+    sw.add_argument("--replace", action="store_true",
+                    help="remove the sweep DIR holds and start over (with --resume: only "
+                    "if it is of another config)")
     sw.add_argument("--workers", type=_count, metavar="N",
                     help="worker processes (default: [execution] workers, 2); 0: this process")
     sw.add_argument("--chunk-size", type=_count, metavar="K",

@@ -197,6 +197,31 @@ def test_resume_refuses_other_config(reference_sweep, small_config):
         run_sweep(other, reference_sweep.store.root, resume=True, executor=InProcess())
 
 
+def test_replace_starts_over_only_where_asked(reference_sweep, small_config, tmp_path):
+    """`--replace` (`make run` passes it with `--resume`): a sweep of the same config is
+    resumed, one of another config removed and run anew; nothing but a sweep's own files
+    is ever removed."""
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(reference_sweep.store.root, out)
+    (out / "plots").mkdir(exist_ok=True)
+    same = run_sweep(small_config, out, resume=True, replace=True, executor=InProcess(),
+                     progress=False, plots=False)  # fmt: skip
+    assert same.run["resumed"] and same.run["solved_this_run"] == 0
+    other = load_config(small_config.path, {"sweep.seed": 4})
+    fresh = run_sweep(other, out, resume=True, replace=True, executor=InProcess(),
+                      progress=False, plots=False)  # fmt: skip
+    assert not fresh.run["resumed"] and fresh.run["solved_this_run"] == len(fresh.table)
+    assert json.loads((out / "manifest.json").read_text())["config_sha256"] == other.sha256()
+    assert not np.allclose(fresh.table["m"], reference_sweep.table["m"])  # the new members
+    assert (out / "plots").is_dir()
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(StoreError, match="not empty"):
+        run_sweep(small_config, out, replace=True, executor=InProcess(), progress=False)
+    assert (out / "notes.txt").exists() and (out / "manifest.json").exists()
+
+
 def test_a_directory_holds_one_running_sweep(reference_sweep, small_config, tmp_path):
     from lugre_jax.sweep.store import SweepStore
 

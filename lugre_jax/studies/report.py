@@ -10,6 +10,7 @@ import pandas as pd
 
 from .. import plots
 from ..solver.columns import elasticity_name
+from ..sweep.store import GLOBAL_SENSITIVITY
 
 SUMMARY_METRICS = ("v_plateau", "v_peak", "p2_peak", "t_settle")
 
@@ -92,7 +93,7 @@ def write_report(sweep_dir: str | Path) -> Path:
                 _markdown_table(summary),
                 "",
             ]
-    global_path = root / "global_sensitivity.json"
+    global_path = root / GLOBAL_SENSITIVITY
     if global_path.exists():
         analysis = json.loads(global_path.read_text())
         for entry, dgsm in zip(analysis["sobol"], analysis["dgsm"], strict=True):

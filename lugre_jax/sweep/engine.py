@@ -166,11 +166,15 @@ def run_sweep(
     out_dir: str | Path,
     *,
     resume: bool = False,
+    replace: bool = False,
     executor: Executor | None = None,
     progress: bool = True,
     plots: bool = True,
 ) -> SweepResult:
     """Run every member of `config` into `out_dir` (see `store.py` for the layout).
+
+    `resume`: continue the sweep of this config that `out_dir` holds; `replace`: remove
+    the sweep `out_dir` holds (with `resume`: only one of another config) and start over.
 
     Raises `ConfigError` (bad or non-physical members), `SizeError` (too large for this
     machine) and `StoreError` (DIR unusable or in use) before writing anything;
@@ -183,7 +187,7 @@ def run_sweep(
     sizing = check_size(config, members, out_dir)
     sha = config.sha256()
     store = SweepStore(out_dir)
-    store.check(sha, members, resume=resume)
+    discard = store.check(sha, members, resume=resume, replace=replace)
     own_executor = executor is None
     spec = session_spec(config)
     # Started now: the workers import JAX and load the compiled solve while this process
@@ -193,6 +197,9 @@ def run_sweep(
     try:
         sampling.check(config)
         store.lock()
+        if discard:
+            store.discard()
+            resume = False
     except BaseException:
         if own_executor:
             executor.terminate()
@@ -275,7 +282,7 @@ def run_sweep(
         if sens is not None and sens.global_method and table is not None:
             from ..studies.global_sensitivity import analyse
 
-            atomic_write_json(store.root / "global_sensitivity.json", analyse(table, config))
+            atomic_write_json(store.global_path, analyse(table, config))
         plot_seconds = 0.0
         if plots and table is not None:
             plot_started = time.perf_counter()

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 PASSES = ("main", "retry")  # a member's row from a later pass replaces its earlier one
+GLOBAL_SENSITIVITY = "global_sensitivity.json"  # Sobol/Morris indices, where asked for
 
 
 class StoreError(Exception):
@@ -87,6 +88,7 @@ class SweepStore:
         self.results_path = self.root / "results.parquet"
         self.dataset_dir = self.root / "results"
         self.run_path = self.root / "run.json"
+        self.global_path = self.root / GLOBAL_SENSITIVITY
         self.plots_dir = self.root / "plots"
         self.lock_path = self.root / ".lock"
         self._lock = None
@@ -94,30 +96,68 @@ class SweepStore:
 
     # --- before any work ------------------------------------------------------------------
 
-    def check(self, sha256: str, members: int, *, resume: bool) -> None:
-        """Refuse to mix results: a used DIR needs `--resume` and the same config."""
+    def check(self, sha256: str, members: int, *, resume: bool, replace: bool = False) -> bool:
+        """Refuse to mix results: a used DIR needs `--resume` and the same config, or
+        `replace`, which lets a new sweep take the place of the one DIR holds (with
+        `resume` too: only where that one is of another config). Returns whether DIR's
+        sweep is to be discarded (`discard`, once DIR is locked)."""
         check_target(self.root)
         used = self.manifest_path.exists() or self.parts_dir.exists()
+        if resume and used and self._same_config(sha256, members):
+            return False
+        if replace and used:
+            self._check_only_own_files()
+            return True
         if not resume and used:
             raise StoreError(
                 f"{self.root} already holds a sweep; use --resume to continue it, "
-                "or choose another --out"
+                "--replace to start it over, or choose another --out"
             )
-        if not resume and self.root.exists() and any(
-            not (entry.is_dir() and entry.name in FIGURE_DIRS) and entry != self.lock_path
-            for entry in self.root.iterdir()
-        ):
-            raise StoreError(f"{self.root} exists and is not empty; choose another --out")
-        if resume and not self.manifest_path.exists():
+        if not resume:
+            self._check_only_own_files(own=())
+            return False
+        if not self.manifest_path.exists():
             raise StoreError(f"nothing to resume in {self.root} (no manifest.json)")
-        if resume:
-            manifest = json.loads(self.manifest_path.read_text())
-            if manifest.get("config_sha256") != sha256 or manifest.get("members") != members:
-                raise StoreError(
-                    f"{self.root} holds a sweep of a different config "
-                    f"(sha256 {manifest.get('config_sha256', '?')[:12]}…); "
-                    "resume needs the same config"
-                )
+        manifest = json.loads(self.manifest_path.read_text())
+        raise StoreError(
+            f"{self.root} holds a sweep of a different config "
+            f"(sha256 {manifest.get('config_sha256', '?')[:12]}…); resume needs the same "
+            "config (--replace starts it over)"
+        )
+
+    def _same_config(self, sha256: str, members: int) -> bool:
+        if not self.manifest_path.exists():
+            return False
+        manifest = json.loads(self.manifest_path.read_text())
+        return manifest.get("config_sha256") == sha256 and manifest.get("members") == members
+
+    def _own_files(self) -> tuple[Path, ...]:
+        """What a sweep writes in DIR besides the figure folders and the lock."""
+        return (self.manifest_path, self.parts_dir, self.results_path, self.dataset_dir,
+                self.run_path, self.global_path)  # fmt: skip
+
+    def _check_only_own_files(self, own: tuple[Path, ...] | None = None) -> None:
+        """Refuse a DIR that holds anything but a sweep's own files (`own`), its figure
+        folders and its lock: nothing of anyone else's is overwritten or removed."""
+        own = self._own_files() if own is None else own
+        if self.root.exists() and any(
+            entry not in own and entry != self.lock_path
+            and not (entry.is_dir() and entry.name in FIGURE_DIRS)
+            for entry in self.root.iterdir()
+        ):  # fmt: skip
+            raise StoreError(f"{self.root} exists and is not empty; choose another --out")
+
+    def discard(self) -> None:
+        """Remove the sweep DIR holds (its table, parts, manifest, run.json), under the lock;
+        the figure folders are drawn again by the new sweep."""
+        import shutil
+
+        assert self._lock is not None, "discard needs the lock"
+        for path in self._own_files():
+            if path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink(missing_ok=True)
 
     def lock(self) -> None:
         """Take DIR for this process (see the module docstring)."""
