@@ -48,7 +48,7 @@ from typing import Protocol
 import numpy as np
 
 from .model.names import ALL_NAMES
-from .runtime import cache_dir
+from .runtime import cache_dir, write_atomic
 
 
 @functools.cache
@@ -201,7 +201,7 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
                 origin = "file"
             else:
                 data = _trace_or_fetch(build, example, path)
-                _write(path, data)
+                write_atomic(path, data)
                 origin = None  # set by `_trace_or_fetch`
             traced = jax.export.deserialize(bytearray(data))
             if origin:
@@ -218,12 +218,6 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
         if os.environ.get("LUGRE_JAX_DEBUG_EXPORT"):
             raise
         return jax.jit(build())
-
-
-def _write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
 
 
 @functools.cache
@@ -289,7 +283,7 @@ def _save_executable(path: Path, compiled, traced) -> None:
     try:
         payload, in_tree, out_tree = serialize(compiled)
         if in_tree == traced.in_tree and out_tree == traced.out_tree:
-            _write(path, payload)
+            write_atomic(path, payload)
     except Exception:  # noqa: BLE001 - e.g. a backend that cannot serialize
         pass
 

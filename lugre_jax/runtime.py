@@ -25,6 +25,14 @@ def cache_dir() -> Path | None:
     return Path(env) if env else default_cache_dir()
 
 
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write `data` to `path` by a rename: a reader sees the old file or the whole new one
+    (processes share the cache directory)."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
 def worker_environment() -> dict[str, str]:
     """The environment of a process that solves, needed before anything is imported there:
 

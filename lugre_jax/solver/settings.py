@@ -20,13 +20,13 @@ import numpy as np
 
 from ..model.names import FRICTION_MODELS, check_choice
 
-SOLVER_NAMES = ("FusedKvaerno3", "FusedKvaerno4", "FusedKvaerno5", "Kvaerno3", "Kvaerno4",
-                "Kvaerno5")
+FUSED_SOLVERS = ("FusedKvaerno3", "FusedKvaerno4", "FusedKvaerno5")  # `fused.py`
+SOLVER_NAMES = (*FUSED_SOLVERS, "Kvaerno3", "Kvaerno4", "Kvaerno5")
 LINEAR_SOLVER_NAMES = ("cylinder", "small", "lu")
 # The chord iteration's κ: the fused solvers reject a step whose two iterations have not
 # converged (see `fused.py`), so they use the loose end of Hairer & Wanner's 0.01-0.1;
 # diffrax's solvers iterate on, and keep their own default.
-DEFAULT_KAPPA = {"FusedKvaerno3": 0.1, "FusedKvaerno4": 0.1, "FusedKvaerno5": 0.1}
+DEFAULT_KAPPA = dict.fromkeys(FUSED_SOLVERS, 0.1)
 DIFFRAX_KAPPA = 0.01
 
 

@@ -44,7 +44,7 @@ import numpy as np
 
 from ..model.names import ALL_NAMES, DEFAULTS
 from .columns import derivative_name, metric_names
-from .settings import Structure
+from .settings import FUSED_SOLVERS, Structure
 
 if TYPE_CHECKING:
     import jax
@@ -149,9 +149,9 @@ def output_columns(layout: Layout) -> tuple[str, ...]:
 
 
 def state_size(structure: Structure) -> int:
-    """Leaves of the solver's state: FusedKvaerno3 keeps f at the start of the step (one per
-    state); others are asked (which imports diffrax)."""
-    if structure.solver.startswith("Fused"):
+    """Leaves of the solver's state: a fused solver keeps f at the start of the step (one
+    per state); others are asked (which imports diffrax)."""
+    if structure.solver in FUSED_SOLVERS:
         return 4
     from .solver_state import SolverState
 

@@ -21,7 +21,7 @@ from ..model import cylinder, friction
 from ..model.params import Params
 from .fused import FusedKvaerno3, FusedKvaerno4, FusedKvaerno5
 from .linsolve import CylinderSolve, SmallInverse
-from .settings import Numbers, Structure
+from .settings import FUSED_SOLVERS, Numbers, Structure
 from .status import Status
 
 SOLVERS = {
@@ -74,7 +74,7 @@ def make_solver(structure: Structure, numbers: Numbers, *, forward: bool = False
         kappa=numbers.kappa,
         linear_solver=LINEAR_SOLVERS[structure.linear_solver](),
     )
-    kind = {"scan_kind": "lax"} if forward and not structure.solver.startswith("Fused") else {}
+    kind = {"scan_kind": "lax"} if forward and structure.solver not in FUSED_SOLVERS else {}
     return SOLVERS[structure.solver](root_finder=root_finder, **kind)
 
 

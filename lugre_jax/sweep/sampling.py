@@ -17,14 +17,14 @@ and SciPy's version, and read back instead.
 from __future__ import annotations
 
 import importlib.metadata
-import os
+import io
 import warnings
 from collections.abc import Iterator
 
 import numpy as np
 
 from ..model.names import ALL_NAMES, physical_problems, suggest
-from ..runtime import cache_dir
+from ..runtime import cache_dir, write_atomic
 from .config import ConfigError, ParamSpec, SweepConfig
 
 BLOCK = 65_536  # members per block: the unit of generation, validation and cost ordering
@@ -80,12 +80,11 @@ def _sobol_points(n: int, d: int, seed: int) -> np.ndarray:
     points = _sobol_block(_sobol(d, seed), length)
     if directory is not None:
         path = directory / name.format(length)
+        buffer = io.BytesIO()
+        np.save(buffer, points)
         try:
             directory.mkdir(parents=True, exist_ok=True)
-            partial = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-            with open(partial, "wb") as handle:
-                np.save(handle, points)
-            os.replace(partial, path)
+            write_atomic(path, buffer.getvalue())
         except OSError:
             pass  # a read-only cache: generated each time
     return points[:n]

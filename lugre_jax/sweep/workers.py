@@ -5,8 +5,7 @@ by worker processes, started when the pool is made (first thing in a sweep, so t
 start-up, mostly importing JAX, overlaps this process's own). They are forked from one
 process that has imported what a worker needs but not started XLA (`zygote_main`): the
 cores are the limit at start-up, and JAX's import is then paid once, not once a worker.
-This process only
-coordinates: it imports no JAX, hands out segments, collects rows and watches the
+This process only coordinates: it imports no JAX, hands out segments, collects rows and watches the
 workers. Each worker takes a segment whenever its loop has loaded the previous one (its
 slots keep their members between segments), so both finish together (the segments shrink
 towards the end of the queue, `queue.segments`).
@@ -252,9 +251,17 @@ class _Worker:
 
     def open(self, spec: SessionSpec) -> None:
         """Ask it to load `spec`'s compiled solve; it answers "ready"."""
-        self.ready, self.spec = False, spec
+        self.spec = spec
+        self._ask_ready(("session", spec))
+
+    def fresh(self) -> None:
+        """Ask it for a fresh session (its slots emptied); it answers "ready"."""
+        self._ask_ready(("fresh",))
+
+    def _ask_ready(self, message) -> None:
+        self.ready = False
         self.started = time.perf_counter()  # `seconds_to_ready` counts from here
-        self.send(("session", spec))
+        self.send(message)
 
     def send(self, message) -> None:
         """Send, unless the worker has died: its closed socket is seen by the next `wait`
@@ -477,9 +484,7 @@ class WorkerPool:
                     worker.epoch += 1
                     if (rows := lost(worker)) is not None:
                         yield rows
-                    worker.ready = False
-                    worker.started = time.perf_counter()
-                    worker.send(("fresh",))
+                    worker.fresh()
             # Members given back by a failure go to whoever is free.
             for worker in self.workers.values():
                 if worker.index in finished and pending:
@@ -536,7 +541,6 @@ class WorkerPool:
         for worker in self.workers.values():
             worker.process.wait(timeout=10)
             worker.connection.close()
-
 
     def describe(self) -> dict[str, Any]:
         return {"kind": "process-pool", "workers": self.size, "pinned": self.pin
