@@ -9,7 +9,8 @@ then timed in alternating rounds (medians). Variants of the sweep defaults (Fuse
 rtol = atol = 1e-6, PI control 0.3/0.3, κ 0.1, 256 slots, max_steps 2048): tolerance,
 step-size control and κ (numbers: the same compiled loop), the number of slots, the step
 budget and the solver (new compiles). Accuracy: the worst relative error of v(t1) against
-CVODES at rtol = atol = 1e-11. Also the lockstep (slot-steps ÷ the members' own steps).
+CVODES at rtol = atol = 1e-11. Also the lockstep (slot-steps ÷ the members' own steps)
+and the members' mean steps (attempted, rejected ones included).
 
 `--quick`: 32 members, 1 round, only the variants that need no compile of their own.
 """
@@ -71,11 +72,12 @@ def main(argv=None) -> int:
         change = dict(change)
         width = change.pop("width", 256)
         run = engine(members, dataclasses.replace(default, **change), width=width)
-        v, lockstep, _ = run()  # compiles
+        v, lockstep, columns = run()  # compiles
         runs.append(run)
         error = float(np.nanmax(np.abs(v / reference - 1)))
         rows.append({"variant": {**change, "width": width} if width != 256 else change,
-                     "lockstep": lockstep, "err_vs_reference_max": error})  # fmt: skip
+                     "lockstep": lockstep, "err_vs_reference_max": error,
+                     "steps_mean": float(np.mean(columns["num_steps"]))})  # fmt: skip
 
     def timed(run):
         start = time.perf_counter()
@@ -87,11 +89,12 @@ def main(argv=None) -> int:
         row.update(seconds=seconds, members_per_s=n / float(np.median(seconds)))
         print(json.dumps(row))
     base = rows[0]["members_per_s"]
-    print(f"\n{n} members; members/s (× the defaults), lockstep, worst v(t1) error")
+    print(f"\n{n} members; members/s (× the defaults), lockstep, mean steps, worst v(t1) error")
     for row in rows:
         name = ", ".join(f"{k}={v}" for k, v in row["variant"].items()) or "sweep defaults"
         print(f"{name:>24}: {row['members_per_s']:7.0f} ({row['members_per_s'] / base:.2f}×)  "
-              f"lockstep {row['lockstep']:.2f}  err {row['err_vs_reference_max']:.1e}")  # fmt: skip
+              f"lockstep {row['lockstep']:.2f}  steps {row['steps_mean']:.0f}  "
+              f"err {row['err_vs_reference_max']:.1e}")  # fmt: skip
     print(f"load average {os.getloadavg()[0]:.2f}")
     return 0
 

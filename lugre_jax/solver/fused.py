@@ -21,14 +21,13 @@ Two differences from diffrax's convergence test:
   (1 − rate) < κ, already holds there for every rate below 0.99; the rule differs only where
   the measured rate is ≥ 0.99, and at increments a thousand times below the tolerance that
   rate is rounding noise. On the plateau (f ≈ 0, steps at `dt_max`) the rate test rejected
-  such converged steps at random: FusedKvaerno4 took up to 1,843 steps for members that
-  need 334, FusedKvaerno3 2% more steps on average (the bench's 1024 members). The same
-  steps with the threshold at 1e-4 or 1e-2.
+  such converged steps at random, FusedKvaerno4's most of all (`tests/test_fused.py`
+  follows a member of the bench over its plateau).
 
-`FusedKvaerno4` (4/3, four implicit stages) is the sweeps' default: on the bench's 1024
-members at rtol = atol = 1e-6 it takes 339 steps on average against FusedKvaerno3's 552, at
-1.3× the cost a step, and the same worst plateau error (5.2e-6 against 5.3e-6);
-`benchmarks/engine_variants.py` compares them.
+`FusedKvaerno4` (4/3, four implicit stages) is the sweeps' default: at rtol = atol = 1e-6
+it takes fewer steps than FusedKvaerno3 on the bench's members, each dearer, and solves
+more members per second at the same worst plateau error (`benchmarks/engine_variants.py`
+compares them).
 
 Derivatives: the Newton matrix is a constant of the step (`stop_gradient`), so a tangent
 goes through the same two chord iterations as the state, converging to the stage's

@@ -250,7 +250,7 @@ def parse_simulation(path, table: dict) -> SolverSettings:
         )
     # Sweep defaults, chosen by `benchmarks/` on the four-parameter ranges: Kvaerno4 at
     # rtol = atol = 1e-6 is the cheapest variant whose worst v(t1) error against a tight
-    # reference stays below 1e-5 (FusedKvaerno3 costs 1.4×, FusedKvaerno5 1.9×), written
+    # reference stays below 1e-5 (FusedKvaerno3 costs 1.3×, FusedKvaerno5 1.7×), written
     # out as one fused step (`fused.py`: the same method, compiled faster). No uniform
     # samples: metrics come from the solver's steps. The first pass bounds a stuck
     # member's cost; its budget of 2048 steps (the four-parameter members need at most
