@@ -6,10 +6,11 @@ The four-parameter members (`lugre_jax.bench.members`, t1 = 1.5 s), each variant
 a sweep's worker solves them (`lugre_jax.bench.solvers.engine`: the slot loop over the
 cost-ordered queue, then the second pass for members out of steps), all compiled first,
 then timed in alternating rounds (medians). Variants of the sweep defaults (FusedKvaerno4,
-rtol = atol = 1e-6, PI control 0.3/0.3, κ 0.1, 256 slots, max_steps 2048): tolerance,
-step-size control and κ (numbers: the same compiled loop), the number of slots, the step
-budget and the solver (new compiles). Accuracy: the worst relative error of v(t1) against
-CVODES at rtol = atol = 1e-11. Also the lockstep (slot-steps ÷ the members' own steps)
+rtol = atol = 1e-6, PI control 0.3/0.3, κ 0.1, 256 slots, 32 finalized at once,
+max_steps 2048): tolerance, step-size control and κ (numbers: the same compiled loop),
+the number of slots, the slots finalized at once, the step budget and the solver (new
+compiles). Accuracy: the worst relative error of v(t1) against CVODES at rtol = atol =
+1e-11. Also the lockstep (slot-steps ÷ the members' own steps)
 and the members' mean steps (attempted, rejected ones included).
 
 `--quick`: 32 members, 1 round, only the variants that need no compile of their own.
@@ -36,6 +37,7 @@ VARIANTS = [
     ({"width": 64}, True),
     ({"width": 128}, True),
     ({"width": 512}, True),
+    ({"lanes": 16}, True),  # slots finalized at once (the default: 32)
     ({"max_steps": 4096}, True),
     ({"solver": "FusedKvaerno3"}, True),
     ({"solver": "FusedKvaerno5"}, True),
@@ -71,10 +73,13 @@ def main(argv=None) -> int:
     for change, _ in variants:
         change = dict(change)
         width = change.pop("width", 256)
-        run = engine(members, dataclasses.replace(default, **change), width=width)
+        lanes = change.pop("lanes", None)
+        run = engine(members, dataclasses.replace(default, **change), width=width, lanes=lanes)
         v, lockstep, columns = run()  # compiles
         runs.append(run)
         error = float(np.nanmax(np.abs(v / reference - 1)))
+        if lanes is not None:
+            change["lanes"] = lanes
         rows.append({"variant": {**change, "width": width} if width != 256 else change,
                      "lockstep": lockstep, "err_vs_reference_max": error,
                      "steps_mean": float(np.mean(columns["num_steps"]))})  # fmt: skip

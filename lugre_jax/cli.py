@@ -189,7 +189,35 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import load_config, run_sweep
+    local = None
+    if args.scheduler is not None:
+        from .sweep.dask_local import start_local
+
+        # local:N's workers before anything else: their zygote's imports (distributed,
+        # JAX) are the longest step of its start-up. It reaches out to nothing.
+        local = start_local(args.scheduler)
+    try:
+        config, executor = _sweep_setup(args, local)
+    except BaseException:
+        if local is not None:
+            local.close()
+        raise
+    from .sweep import run_sweep
+
+    try:
+        result = run_sweep(config, args.out, resume=args.resume, replace=args.replace,
+                           executor=executor, progress=not args.no_progress,
+                           plots=not args.no_plots)  # fmt: skip
+    finally:
+        if executor is not None:
+            executor.close()
+    _report_sweep(result, args)
+    return 0
+
+
+def _sweep_setup(args, local):
+    """The config of `lugre-jax sweep`, and its Dask executor (None: the sweep's own)."""
+    from .sweep import load_config
 
     overrides = {}
     if args.workers is not None:
@@ -200,14 +228,15 @@ def cmd_sweep(args) -> int:
     executor = None
     if args.scheduler is not None:
         from .sweep import sampling
-        from .sweep.engine import make_executor
+        from .sweep.engine import make_executor, session_spec
         from .sweep.store import SweepStore
 
         # Check the config and DIR before reaching out to a cluster.
         sampling.check(config)
         SweepStore(args.out).check(config.sha256(), sampling.count(config), resume=args.resume,
                                    replace=args.replace)  # fmt: skip
-        executor = make_executor(0, scheduler=args.scheduler)
+        executor = make_executor(0, scheduler=args.scheduler, spec=session_spec(config),
+                                 local=local)  # fmt: skip
         for worker, problems in executor.problems.items():
             for problem in problems:
                 print(f"lugre-jax: warning: Dask worker {worker}: {problem} (start workers "
@@ -216,13 +245,10 @@ def cmd_sweep(args) -> int:
         from .runtime import configure
 
         configure()  # this process solves: float64, the compilation cache
-    try:
-        result = run_sweep(config, args.out, resume=args.resume, replace=args.replace,
-                           executor=executor, progress=not args.no_progress,
-                           plots=not args.no_plots)  # fmt: skip
-    finally:
-        if executor is not None:
-            executor.close()
+    return config, executor
+
+
+def _report_sweep(result, args) -> None:
     run = result.run
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(run["status_counts"].items()))
     if run["solved_this_run"]:
@@ -238,7 +264,6 @@ def cmd_sweep(args) -> int:
     print("wrote " + ", ".join(wrote))
     for note in run.get("notes", []):
         print(f"lugre-jax: note: {note}", file=sys.stderr)
-    return 0
 
 
 def cmd_worker(args) -> int:
@@ -391,13 +416,11 @@ def build_parser() -> argparse.ArgumentParser:
 def _usage_errors() -> tuple[type[BaseException], ...]:
     """Errors reported as one line with exit code 2 (imported only when one is raised)."""
     from .model.names import ParameterError
+    from .sweep.dask_local import SchedulerError  # does not import distributed
     from .sweep.size import SizeError
     from .sweep.store import StoreError
 
-    errors = [UsageError, ParameterError, ValueError, StoreError, SizeError]
-    if "lugre_jax.sweep.dask_executor" in sys.modules:  # distributed: slow to import
-        errors.append(sys.modules["lugre_jax.sweep.dask_executor"].SchedulerError)
-    return tuple(errors)
+    return (UsageError, ParameterError, ValueError, StoreError, SizeError, SchedulerError)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -170,6 +170,21 @@ def test_local_cluster_matches_in_process(config, reference, tmp_path):
     assert described["worker_problems"] == {}
 
 
+def test_local_worker_killed_is_replaced(config, reference, tmp_path, monkeypatch):
+    """local:1 whose only worker is killed (SIGKILL) on its way into a segment: the zygote
+    forks a new one, as Dask's nanny would, and the scheduler reruns the segment there."""
+    marker = tmp_path / "killed"
+    monkeypatch.setenv("LUGRE_JAX_TEST_KILL_ON_MEMBER", f"5:{marker}")
+    with DaskExecutor("local:1") as executor:
+        first = set(executor.client.scheduler_info()["workers"])
+        result = run_sweep(config, tmp_path / "out", executor=executor, progress=False,
+                           plots=False)  # fmt: skip
+        now = set(executor.client.scheduler_info()["workers"])
+    assert marker.exists(), "no worker was killed: nothing was tested"
+    assert len(now) == 1 and not now & first
+    assert_same_table(result.table, reference)
+
+
 def _worker_runtime():
     import jax
 
@@ -347,3 +362,34 @@ def test_cli_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"127.0.0.1:{port}" in err
     assert not out.exists()
+
+
+def test_cli_local_cluster_sweep(config, reference, tmp_path):
+    """`lugre-jax sweep --scheduler local:2`: the workers' zygote starts before the config
+    is read; the table is the in-process one, the run records its cluster."""
+    from lugre_jax import cli
+
+    out = tmp_path / "out"
+    rc = cli.main(["sweep", str(config.path), "--out", str(out), "--scheduler", "local:2",
+                   "--no-plots", "--no-progress"])  # fmt: skip
+    assert rc == 0
+    assert_same_table(pd.read_parquet(out / "results.parquet"), reference)
+    run = json.loads((out / "run.json").read_text())
+    assert run["executor"]["cluster"] == "local:2" and len(run["executor"]["workers"]) == 2
+
+
+def test_cli_local_cluster_bad_config_exits_2(tmp_path, capsys):
+    """A config error after the zygote started: one line, exit 2, the zygote gone."""
+    import psutil
+
+    from lugre_jax import cli
+
+    config = tmp_path / "c.toml"
+    config.write_text('[sweep]\nmethod="random"\nn=4\n[params.nope]\nlow=1.0\nhigh=2.0\n')
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
+    rc = cli.main(["sweep", str(config), "--out", str(tmp_path / "out"), "--scheduler",
+                   "local:2"])  # fmt: skip
+    assert rc == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    left = {p.pid for p in psutil.Process().children(recursive=True)} - before
+    assert not left

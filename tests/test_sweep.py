@@ -128,6 +128,26 @@ def test_values_do_not_depend_on_order_or_segments(reference_sweep, small_config
                                rtol=2e-6)  # fmt: skip
 
 
+@pytest.mark.parametrize("total,parts,size", [(5000, 2, 2048), (300, 2, 2048),
+                                               (9000, 3, 1000), (7, 2, 2048)])  # fmt: skip
+def test_segments_in_rounds_of_parts(total, parts, size):
+    """Dask's cut (`parts`): every member once, in cost order, in equal segments of at most
+    `size`, as many as a multiple of `parts` (so the last round keeps every thread busy)."""
+    from lugre_jax.model.names import DEFAULTS
+    from lugre_jax.sweep.queue import predicted_cost, segments
+
+    rng = np.random.default_rng(0)
+    block = {"member": np.arange(total), "m": rng.uniform(40, 120, total)}
+    cut = list(segments([block], DEFAULTS, size, total=total, parts=parts))
+    sizes = [len(s.member) for s in cut]
+    assert len(cut) % parts == 0 or total < parts
+    assert max(sizes) <= size and max(sizes) - min(sizes) <= 1
+    order = np.concatenate([s.member for s in cut])
+    assert sorted(order) == list(range(total))
+    cost = predicted_cost({"m": block["m"][order]}, DEFAULTS, total)
+    assert np.all(np.diff(cost) <= 0)
+
+
 def test_slots_agree_with_chunks(reference_sweep, small_config, tmp_path):
     """The continuous loop and the chunked `diffeqsolve` path: the same method, so the
     same values to within the solver's tolerance (rtol 1e-6), not necessarily the same

@@ -20,7 +20,8 @@ SIDE_BY_SIDE_ROUNDS = 7
 RETRY = {"width": 16, "segment": 256, "max_steps": 50_000}  # the sweep's second pass
 
 
-def engine(members: dict, settings, batching: str = "slots", sensitivity=None, width=256):
+def engine(members: dict, settings, batching: str = "slots", sensitivity=None, width=256,
+           lanes=None):  # fmt: skip
     """The solve of a sweep's worker in this process: its session over segments of the
     cost-ordered queue, then the second pass for members out of steps. Compiles on the
     first call. Returns a function of no arguments → (v_plateau, lockstep, rows)."""
@@ -32,6 +33,8 @@ def engine(members: dict, settings, batching: str = "slots", sensitivity=None, w
     n = len(next(iter(members.values())))
     spec = SessionSpec(settings=settings, base=(), sensitivity=sensitivity, batching=batching,
                        width=width)  # fmt: skip
+    if lanes is not None:
+        spec = dataclasses.replace(spec, lanes=lanes)
     retry = dataclasses.replace(spec, width=RETRY["width"], segment=RETRY["segment"],
                                 settings=dataclasses.replace(settings,
                                                              max_steps=RETRY["max_steps"]))

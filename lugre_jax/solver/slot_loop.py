@@ -129,7 +129,7 @@ def build(layout: Layout):
     assert 4 + solver_state.size == empty_slots(layout).state.shape[0]
     tracks, flags = track_rows(structure.n_gates), flag_rows(structure.n_gates)
     levels = 2 * structure.n_gates
-    width, lanes, max_steps = layout.width, layout.lanes, structure.max_steps
+    width, lanes, max_steps = layout.width, min(layout.lanes, layout.width), structure.max_steps
     wanted = () if layout.sensitivity is None else layout.sensitivity[0]
     forward = layout.sensitivity is not None
     track_tangents = any(m in NEED_TRACKS or m.startswith(("t_gate", "v_gate")) for m in wanted)

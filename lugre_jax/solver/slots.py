@@ -69,7 +69,9 @@ class Layout:
     """The static shape of a slot loop: a key of its compiled function.
 
     - `structure`: the solver settings' structure (`max_steps` sizes the history);
-    - `width`: slots; `queue`: members per call; `lanes`: slots finalized at once;
+    - `width`: slots; `queue`: members per call; `lanes`: slots finalized at once (at
+      most `width`; 32: at 256 slots more than 16 members often end within one round of
+      `inner` steps, and the rest waited idle for the next, `benchmarks/engine_variants.py`);
     - `inner`: steps between two rounds of finalizing and refilling;
     - `sensitivity`: None, or (metrics, wrt) for derivative columns (forward mode).
     """
@@ -77,7 +79,7 @@ class Layout:
     structure: Structure
     width: int = 256
     queue: int = 4096
-    lanes: int = 16
+    lanes: int = 32
     inner: int = 16
     sensitivity: tuple[tuple[str, ...], tuple[str, ...]] | None = None
 

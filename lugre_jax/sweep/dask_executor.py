@@ -12,27 +12,30 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
-import re
 import signal
 import uuid
-from collections.abc import Callable, Iterable, Iterator
-from typing import Any
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from distributed import Client, KilledWorker, LocalCluster, WorkerPlugin, as_completed
 from distributed.core import rpc
 
 from ..runtime import worker_environment
-from .executors import IN_FLIGHT, SweepFailed
+from .dask_local import LocalWorkers, SchedulerError, parse_scheduler
+from .executors import SweepFailed
 
-_TCP = re.compile(r"tcp://(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\[\]]+):(?P<port>\d{1,5})")
-_LOCAL = re.compile(r"local:(?P<workers>\d+)")
+if TYPE_CHECKING:
+    from .session import SessionSpec
+
 _PLUGIN_NAME = "lugre-jax-runtime"
-IN_FLIGHT_PER_THREAD = IN_FLIGHT
-
-
-class SchedulerError(Exception):
-    """The Dask scheduler is malformed, unreachable, has no workers, or was lost mid-run."""
+# One task per worker thread at a time: Dask assigns a task to a worker when it is
+# submitted, so a second one queued behind each would fix who solves what, and the worker
+# that drew the costlier segments would finish last. Handed out as threads free up, the
+# tasks balance as the pool's segments do, for one round trip per task (10-15 ms in
+# `benchmarks/dask_scaling.py`) against about a second of solving.
+IN_FLIGHT_PER_THREAD = 1
+LOCAL_START_TIMEOUT = 60.0  # s, for the workers of `local:N` to join (a bound on a hang)
 
 
 class ChunkLostError(SweepFailed):
@@ -111,25 +114,6 @@ def worker_report(dask_worker=None) -> dict[str, Any]:
     return {"problems": problems, "solves": dict(compiled.origins)}
 
 
-def parse_scheduler(scheduler: str) -> tuple[str, str | int]:
-    """`"tcp://HOST:PORT"` → `("tcp", address)`; `"local:N"` → `("local", N)`.
-
-    Raises `SchedulerError` for anything else.
-    """
-    text = scheduler.strip() if isinstance(scheduler, str) else ""
-    if (match := _TCP.fullmatch(text)) and 0 < int(match["port"]) < 65536:
-        return "tcp", text
-    if match := _LOCAL.fullmatch(text):
-        workers = int(match["workers"])
-        if workers >= 1:
-            return "local", workers
-        raise SchedulerError(f"scheduler {scheduler!r}: local:N needs N >= 1 workers")
-    raise SchedulerError(
-        f"scheduler {scheduler!r} is not 'tcp://HOST:PORT' (a running Dask scheduler) "
-        "or 'local:N' (N worker processes on this machine)"
-    )
-
-
 def _identify(address: str, timeout: float) -> dict[str, Any]:
     """Ask `address` who it is, within `timeout` seconds in all.
 
@@ -160,17 +144,22 @@ class DaskExecutor:
     - `connect_timeout`: seconds to reach the scheduler and for its first worker to join.
     - `cache_dir`: the workers' compilation cache (see `runtime.configure`; a path on the
       worker's machine).
+    - `workers`: for `local:N`, its workers' zygote if started already (`make_executor`
+      starts it before it imports this module, which imports distributed).
+    - `spec`: the `SessionSpec` to come, if known: every worker opens its session (loads
+      the compiled solve) at once, while the caller prepares the members.
 
-    Workers of `local:N` get `worker_environment()` (one XLA thread, equinox's checks as
-    NaN), as `ProcessPool`'s do; workers started by someone else keep their own.
+    Workers of `local:N` are forked from one zygote (`dask_local.py`) with
+    `worker_environment()` (one XLA thread, equinox's checks as NaN), as the worker pool's
+    are; workers started by someone else keep their own.
 
     **Raises:** `SchedulerError` for a malformed address, a scheduler that cannot be reached
     (or that has no worker) within `connect_timeout`, or a local cluster that fails to start.
     """
 
-    def __init__(
-        self, scheduler: str, *, connect_timeout: float = 10.0, cache_dir: str | None = None
-    ):
+    def __init__(self, scheduler: str, *, connect_timeout: float = 10.0,
+                 cache_dir: str | None = None, workers: LocalWorkers | None = None,
+                 spec: SessionSpec | None = None):  # fmt: skip
         self.spec = scheduler
         self.connect_timeout = connect_timeout
         kind, target = parse_scheduler(scheduler)
@@ -178,22 +167,21 @@ class DaskExecutor:
         self.xla_flags: str | None = None
         self._closed = False
         self._last_description: dict[str, Any] = {"kind": "dask", "scheduler": scheduler}
+        self.local: LocalWorkers | None = None
         if kind == "local":
-            env = worker_environment()  # one XLA thread, EQX_ON_ERROR=nan (see there)
-            self.xla_flags = env["XLA_FLAGS"]
+            self.xla_flags = worker_environment()["XLA_FLAGS"]  # the zygote's (see there)
+            # The zygote first: it imports distributed and JAX while this process starts
+            # the scheduler, which has no workers of its own (they are the zygote's).
+            self.local = workers if workers is not None else LocalWorkers(target)
             try:
-                self.cluster = LocalCluster(
-                    n_workers=target,
-                    threads_per_worker=1,
-                    processes=True,
-                    host="127.0.0.1",
-                    dashboard_address="127.0.0.1:0",
-                    env=env,
-                )
+                self.cluster = LocalCluster(n_workers=0, processes=True, host="127.0.0.1",
+                                            dashboard_address="127.0.0.1:0")  # fmt: skip
             except Exception as exc:
+                self.local.close()
                 raise SchedulerError(
                     f"could not start a local Dask cluster ({scheduler}): {exc}"
                 ) from exc
+            self.local.start(self.cluster.scheduler_address)
             target = self.cluster
         else:
             try:
@@ -220,9 +208,15 @@ class DaskExecutor:
             ) from None
         self.address: str = self.client.scheduler.address
         try:
-            self.client.wait_for_workers(1, timeout=connect_timeout)
+            if self.local is None:
+                self.client.wait_for_workers(1, timeout=connect_timeout)
+            else:  # all of them, so that the first segments are dealt to every worker
+                self.client.wait_for_workers(self.local.size, timeout=LOCAL_START_TIMEOUT)
         except TimeoutError:
             self._shut_down()
+            if self.local is not None:
+                raise SchedulerError(f"the {scheduler} workers did not start within "
+                                     f"{LOCAL_START_TIMEOUT:g} s") from None  # fmt: skip
             raise SchedulerError(
                 f"the Dask scheduler at {scheduler} has no workers after {connect_timeout:g} s; "
                 f"start some with `lugre-jax worker {self.address}`"
@@ -232,44 +226,24 @@ class DaskExecutor:
                 _Runtime(cache_dir, ignore_sigint=self.cluster is not None), name=_PLUGIN_NAME
             )
             # Workers set up wrongly, named: `problems` (CLI: one warning line each).
-            self.problems = {worker: report["problems"]
-                             for worker, report in self.client.run(worker_report).items()
+            reports = self.client.run(worker_report)
+            self.problems = {worker: report["problems"] for worker, report in reports.items()
                              if report["problems"]}  # fmt: skip
         except Exception:
             self._shut_down()
             raise
+        self._opening = [] if spec is None else self._open_sessions(spec, list(reports))
 
-    def map_unordered(
-        self, fn: Callable, tasks: Iterable, local: Callable[[Any], bool] | None = None
-    ) -> Iterator[Any]:
-        """Submit every task, then yield each result once, as it completes (`local` is
-        not used: a cluster's workers are up already, or start in parallel).
+    def _open_sessions(self, spec, workers: list[str]) -> list:
+        """One `session.open_session` task on each worker, ahead of its segments (a
+        worker runs its tasks in turn). Their futures are kept, or Dask would drop them;
+        a failure is left to the segments, which meet it again and report it."""
+        from .session import open_session
 
-        Raises `ChunkLostError` when Dask gives up on a task (its workers kept dying),
-        `SchedulerError` when the scheduler is lost, and a task's own exception otherwise.
-        Leaving the loop early cancels the tasks still outstanding.
-        """
-        token = uuid.uuid4().hex  # keys unique per call: sweeps may share a scheduler
-        prefix = getattr(fn, "__name__", "task")
-        names: dict[str, str] = {}
-        futures = []
-        for index, task in enumerate(tasks):
-            name = str(getattr(task, "name", index))
-            key = f"{prefix}-{name}-{token}"
-            if key in names:
-                raise ValueError(f"two tasks are named {name!r}; task names must be unique")
-            names[key] = name
-            futures.append(self.client.submit(fn, task, pure=False, key=key))
-        outstanding = {future.key: future for future in futures}
-        del futures
-        try:
-            for future in as_completed(list(outstanding.values()), loop=self.client.loop):
-                if outstanding.pop(future.key, None) is None:
-                    continue  # yielded already: each result goes out once
-                yield self._result(future, names[future.key])
-        finally:
-            if outstanding and not self._closed:  # terminate() may have closed the client
-                self.client.cancel(list(outstanding.values()))
+        token = uuid.uuid4().hex
+        return [self.client.submit(open_session, spec, workers=[worker], pure=False,
+                                   allow_other_workers=False, key=f"open-{i}-{token}")
+                for i, worker in enumerate(workers)]  # fmt: skip
 
     def run(self, spec, segments) -> Iterator[Any]:
         """Solve `segments` as Dask tasks (each a whole segment, run to its end on one
@@ -301,7 +275,10 @@ class DaskExecutor:
             key = f"segment-{counter}-{token}"
             counter += 1
             waiting[key] = (segment, alone)
-            completed.add(self.client.submit(solve_segment, spec, segment, pure=False, key=key))
+            # In the order of the queue, most expensive first: Dask would otherwise run the
+            # newest task that a worker holds first (seen: the cheapest segment first).
+            completed.add(self.client.submit(solve_segment, spec, segment, pure=False,
+                                             key=key, priority=-counter))  # fmt: skip
 
         def refill():
             if suspects:  # one at a time, once the others are done
@@ -401,6 +378,8 @@ class DaskExecutor:
             self._close_cluster()
 
     def _close_cluster(self) -> None:
+        if self.local is not None:  # its workers first: the scheduler then has none to ask
+            self.local.close()
         if self.cluster is not None:
             self.cluster.close(timeout=self.connect_timeout)
 

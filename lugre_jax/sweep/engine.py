@@ -146,14 +146,23 @@ def _stuck(store: SweepStore, config: SweepConfig, members: int) -> np.ndarray:
 
 
 def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | None = None,
-                  spec: SessionSpec | None = None):  # fmt: skip
+                  spec: SessionSpec | None = None, local=None):  # fmt: skip
     """In this process (0 workers), local worker processes, or a Dask cluster
-    (`tcp://HOST:PORT`, `local:N`) when `scheduler` is given. Local workers given `spec`
-    load its solve at once."""
+    (`tcp://HOST:PORT`, `local:N`) when `scheduler` is given. Workers given `spec` load
+    its solve at once. `local`: the workers of `local:N` if started already
+    (`dask_local.start_local`)."""
     if scheduler is not None:
-        from .dask_executor import DaskExecutor  # distributed costs ~0.5 s to import
+        from .dask_local import start_local
 
-        return DaskExecutor(scheduler, cache_dir=cache_dir)
+        # local:N's workers start first: their zygote imports distributed and JAX meanwhile.
+        local = local if local is not None else start_local(scheduler)
+        try:
+            from .dask_executor import DaskExecutor  # distributed: ~1 s to import
+        except BaseException:
+            if local is not None:
+                local.close()
+            raise
+        return DaskExecutor(scheduler, cache_dir=cache_dir, workers=local, spec=spec)
     if workers == 0:
         return InProcess()
     from .workers import WorkerPool
@@ -305,21 +314,16 @@ def run_sweep(
         store.release()
 
 
-# A Dask task's segment: at least this many loads of its slots (`_segment_sizes`).
-DASK_SLOT_LOADS = 4
-
-
 def _segment_sizes(executor, spec: SessionSpec) -> dict[str, int]:
-    """`queue.segments`' `holders` (the segments `executor` holds at once: its processes or
-    Dask threads, `IN_FLIGHT` each) and `smallest`. A Dask task runs its segment to its
-    end, its slots drained, so there a segment of fewer than a few loads of the slots is
-    mostly drain (the worker pool's slots carry members from one segment to the next)."""
+    """How `queue.segments` cuts the queue for `executor`. The worker pool's slots carry
+    members from one segment to the next: guided sizes (`holders`, the segments it holds
+    at once: its processes, `IN_FLIGHT` each). A Dask task runs its segment to its end,
+    its slots drained: equal segments in rounds of its threads (`parts`)."""
     described = executor.describe()  # once: a Dask cluster's asks every worker
     processes = int(described.get("threads") or described.get("workers") or 1)
-    smallest = queue_mod.SMALLEST
     if described.get("kind") == "dask" and spec.batching == "slots":
-        smallest = max(smallest, DASK_SLOT_LOADS * spec.width)
-    return {"holders": IN_FLIGHT * processes, "smallest": smallest}
+        return {"parts": processes}
+    return {"holders": IN_FLIGHT * processes}
 
 
 def _log_names(config: SweepConfig) -> tuple[str, ...]:

@@ -50,6 +50,7 @@ def segments(
     total: int | None = None,
     holders: int = 1,
     smallest: int = SMALLEST,
+    parts: int | None = None,
 ) -> Iterator[Segment]:
     """Segments of at most `size` members, most expensive first within each block;
     members with `skip[member]` set (solved already) are left out.
@@ -60,8 +61,15 @@ def segments(
     `holders`: how many segments the executor holds at once (its workers, times the
     segments each holds: `executors.IN_FLIGHT`); counting only the workers, the first
     worker would hold its first two segments, the most expensive quarter of a sweep each.
+
+    `parts` (with `total`), instead: segments of equal size (at most `size`), as many as a
+    multiple of `parts`. For executors whose every segment is a task run to its end, its
+    slots drained (Dask): there, shrinking segments would each pay the drain, and a round
+    of the last segments that is not a multiple of the threads leaves some of them idle.
     """
     remaining = total
+    if parts is not None and total:
+        left = parts * -(-total // (parts * size))  # segments still to cut
     for block in blocks:
         member = block["member"]
         values = {k: v for k, v in block.items() if k != "member"}
@@ -73,7 +81,11 @@ def segments(
         start = 0
         while start < len(rows):
             step = size
-            if remaining is not None:
+            if parts is not None and total:
+                step = -(-remaining // left)
+                left = max(1, left - 1)
+                remaining -= min(step, len(rows) - start)
+            elif remaining is not None:
                 step = min(size, max(smallest, -(-remaining // (2 * holders))))
                 remaining -= min(step, len(rows) - start)
             take = rows[start : start + step]

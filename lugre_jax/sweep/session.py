@@ -33,7 +33,8 @@ class SessionSpec:
     - `settings`: the solver settings; `base`: the parameters every member shares;
     - `sensitivity`: None, or (metrics, wrt) for derivative columns;
     - `batching`: "slots" (continuous) or "chunks"; `width`: the slots of the loop, or
-      the members of a chunk; `segment`: the most members handed over in one call.
+      the members of a chunk; `segment`: the most members handed over in one call;
+      `lanes`: the slots finalized at once (`slots.Layout`).
     """
 
     settings: SolverSettings
@@ -42,6 +43,7 @@ class SessionSpec:
     batching: str = "slots"
     width: int = 256
     segment: int = 2048
+    lanes: int = 32
 
     def base_values(self) -> dict[str, float]:
         return {**DEFAULTS, **dict(self.base)}
@@ -149,7 +151,7 @@ class Session:
             from ..solver import slots, slots_compiled
 
             self.layout = slots.Layout(structure, width=spec.width, queue=spec.segment,
-                                       sensitivity=spec.sensitivity)  # fmt: skip
+                                       lanes=spec.lanes, sensitivity=spec.sensitivity)  # fmt: skip
             self.solve_fn = slots_compiled.solver(self.layout)
             self.columns = slots.output_columns(self.layout)
             self.slots = slots.empty_slots(self.layout)
@@ -258,13 +260,22 @@ def doom(member: np.ndarray) -> None:
 _local = threading.local()  # a worker's threads each need slots of their own
 
 
+def open_session(spec: SessionSpec) -> None:
+    """This thread's session for `spec`, opened now (its compiled solve loaded): a Dask
+    worker's first task, sent before the members are ready (`DaskExecutor`)."""
+    sessions = _local.__dict__.setdefault("sessions", {})
+    if spec not in sessions:
+        sessions[spec] = Session(spec)
+
+
 def solve_segment(spec: SessionSpec, segment) -> Rows:
     """A whole segment in this thread's session for `spec`, run to its end: the unit of
     work on a Dask cluster (stateless tasks). The session, and its compiled solve, stays
     with the thread for the next task."""
     doom(segment.member)
-    sessions = _local.__dict__.setdefault("sessions", {})
-    session = sessions.get(spec) or sessions.setdefault(spec, Session(spec))
+    open_session(spec)
+    sessions = _local.sessions
+    session = sessions[spec]
     try:
         rows = Rows.concatenate([session.solve(segment.member, segment.values),
                                  session.finish()])  # fmt: skip

@@ -44,8 +44,7 @@ READY_WAIT = 5.0  # seconds
 MAX_RESPAWNS = 8  # per run: a machine that keeps killing workers is not worth fighting
 
 
-
-def _preload() -> None:
+def preload() -> None:
     """What a worker imports to load a compiled solve, beyond this module's own imports:
     JAX (its backend starts later, at the first computation)."""
     import jax.experimental.serialize_executable  # noqa: F401
@@ -66,12 +65,8 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
     # Ctrl-C goes to the coordinator, which stops the workers: a worker must not die
     # half-way through a reply. And a worker dies with its coordinator, whatever kills it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
-    if cpu is not None and hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, {cpu})
-        except OSError:
-            pass
+    die_with_parent()
+    pin_to(cpu)
     from .. import compiled
     from ..runtime import configure
     from .executors import solve_alone
@@ -121,8 +116,8 @@ def zygote_main(cache_dir: str | None, report: int,
     Forked before XLA starts any thread (JAX starts its backend at the first computation;
     it warns at a fork after that): each worker starts its own backend."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
-    _preload()
+    die_with_parent()
+    preload()
     children = {}
     for number, (fd, index, cpu) in enumerate(workers):
         pid = os.fork()
@@ -147,7 +142,7 @@ def zygote_main(cache_dir: str | None, report: int,
     os._exit(0)
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """Linux: SIGKILL this process when its parent dies (prctl PR_SET_PDEATHSIG), or now
     if it died already."""
     parent = os.getppid()
@@ -159,6 +154,15 @@ def _die_with_parent() -> None:
         return  # elsewhere: the closed socket ends it at its next request
     if os.getppid() != parent:  # it died before it was watched
         os._exit(1)
+
+
+def pin_to(cpu: int | None) -> None:
+    """Run this process on core `cpu` only (None: anywhere), where the OS allows it."""
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except OSError:
+            pass
 
 
 def parent_pid(pid: int) -> int | None:
@@ -193,7 +197,7 @@ class _Zygote:
 
     def end(self, kill: bool = False) -> None:
         """Wait for it to exit once its workers have (`kill`: do not wait), then kill it
-        (its workers die with it: `_die_with_parent`); the pids it reported stay known."""
+        (its workers die with it: `die_with_parent`); the pids it reported stay known."""
         try:
             self.process.wait(timeout=0 if kill else 5)
         except subprocess.TimeoutExpired:

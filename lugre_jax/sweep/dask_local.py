@@ -1,0 +1,188 @@
+"""`local:N`: a Dask cluster on this machine whose workers start as the worker pool's do.
+
+Dask's own `LocalCluster` spawns a nanny and a worker process for each worker, and each
+worker imports distributed, then JAX: on two cores that is ~2.5 s before the first task,
+and ~0.5 s more to close. Here the scheduler runs in the sweep's process (a `LocalCluster`
+with no workers of its own, `dask_executor.py`), and one zygote process, started first
+thing so that its imports overlap the sweep's own import of distributed, imports
+distributed and JAX once and forks N single-threaded `distributed.Worker`s from there
+(as `workers.py` forks the pool's). Forking is safe because nothing has started a
+thread yet: JAX starts its backend at the first computation, in each worker.
+
+The zygote also stands in for Dask's nannies: a worker that dies (SIGKILL, the OOM killer)
+is forked again, up to `MAX_RESPAWNS` times, while the scheduler reruns the tasks it held
+on the others. Closing the zygote's stdin (the sweep's end, or the sweep's process dying)
+kills its workers: by then their results are in, so they are not asked to close politely.
+
+This module imports neither distributed nor JAX (nor NumPy) where it is imported, so that
+the sweep can start the zygote first thing; only the zygote and its workers do.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import select
+import signal
+import subprocess
+import sys
+
+from ..runtime import worker_environment
+
+_TCP = re.compile(r"tcp://(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\[\]]+):(?P<port>\d{1,5})")
+_LOCAL = re.compile(r"local:(?P<workers>\d+)")
+POLL = 0.05  # s: how often the zygote looks for a dead worker (the time to replace one)
+
+
+class SchedulerError(Exception):
+    """The Dask scheduler is malformed, unreachable, has no workers, or was lost mid-run."""
+
+
+def parse_scheduler(scheduler: str) -> tuple[str, str | int]:
+    """`"tcp://HOST:PORT"` → `("tcp", address)`; `"local:N"` → `("local", N)`.
+
+    Raises `SchedulerError` for anything else.
+    """
+    text = scheduler.strip() if isinstance(scheduler, str) else ""
+    if (match := _TCP.fullmatch(text)) and 0 < int(match["port"]) < 65536:
+        return "tcp", text
+    if match := _LOCAL.fullmatch(text):
+        workers = int(match["workers"])
+        if workers >= 1:
+            return "local", workers
+        raise SchedulerError(f"scheduler {scheduler!r}: local:N needs N >= 1 workers")
+    raise SchedulerError(
+        f"scheduler {scheduler!r} is not 'tcp://HOST:PORT' (a running Dask scheduler) "
+        "or 'local:N' (N worker processes on this machine)"
+    )
+
+
+def start_local(scheduler: str) -> LocalWorkers | None:
+    """The zygote of the workers of `scheduler`, started now, if it is `local:N`; None
+    otherwise (a malformed address is reported where the executor is made)."""
+    try:
+        kind, target = parse_scheduler(scheduler)
+    except SchedulerError:
+        return None
+    return LocalWorkers(target) if kind == "local" else None
+
+
+class LocalWorkers:
+    """The zygote of `workers` Dask workers, started now: it imports what they need, and
+    forks them once `start` has told it the scheduler's address."""
+
+    def __init__(self, workers: int):
+        self.size = workers
+        # This process's sys.path, as multiprocessing's spawn passes it: tasks may name
+        # functions of modules found only there (a test's, a script's).
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "lugre_jax.sweep.dask_local", str(workers),
+             json.dumps(sys.path)],
+            env={**os.environ, **worker_environment()}, stdin=subprocess.PIPE,
+        )  # fmt: skip
+
+    def start(self, address: str) -> None:
+        """Fork the workers, to join the scheduler at `address`."""
+        try:
+            self.process.stdin.write(f"{address}\n".encode())
+            self.process.stdin.flush()
+        except OSError:  # the zygote died: the wait for the workers names it
+            pass
+
+    def close(self) -> None:
+        """Kill the workers and the zygote; wait for them."""
+        if self.process.stdin.closed:
+            return
+        try:
+            self.process.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.process.wait(timeout=5)
+        except subprocess.TimeoutExpired:  # its workers die with it
+            self.process.kill()
+            self.process.wait()
+
+
+def _serve(address: str, name: str, cpu: int | None) -> None:
+    """A forked worker: one `distributed.Worker` of one thread, until it is closed."""
+    import asyncio
+    import logging
+
+    from distributed import Worker
+
+    from .workers import die_with_parent, pin_to
+
+    logging.getLogger("distributed").setLevel(logging.WARNING)  # as LocalCluster's workers
+    die_with_parent()
+    pin_to(cpu)
+
+    async def serve():
+        async with Worker(address, nthreads=1, name=name, host="127.0.0.1",
+                          death_timeout=60) as worker:  # fmt: skip
+            await worker.finished()
+
+    asyncio.run(serve())
+
+
+def zygote_main(workers: int) -> None:
+    """Import distributed and what a worker needs, read the scheduler's address from
+    stdin, fork `workers` workers (one core each where there are enough), replace each
+    that dies, and kill them all at the end of stdin."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the sweep's to handle
+    from .workers import MAX_RESPAWNS, die_with_parent, preload
+
+    die_with_parent()
+    import distributed  # noqa: F401
+
+    preload()
+    stdin = sys.stdin.fileno()
+    address = sys.stdin.readline().strip()
+    if not address:
+        os._exit(0)
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    children: dict[int, int] = {}  # pid → slot (its core)
+    forked = 0
+
+    def fork(slot: int) -> None:
+        nonlocal forked
+        name = f"local-{forked}"
+        forked += 1
+        pid = os.fork()
+        if pid == 0:
+            try:
+                _serve(address, name, cpus[slot] if len(cpus) >= workers else None)
+            finally:
+                os._exit(0)
+        children[pid] = slot
+
+    for slot in range(workers):
+        fork(slot)
+    while True:
+        readable, _, _ = select.select([stdin], [], [], POLL)
+        if readable and not os.read(stdin, 4096):
+            break  # the sweep is over (or its process died)
+        while children:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+            if pid == 0:
+                break
+            slot = children.pop(pid, None)
+            if slot is not None and forked - workers < MAX_RESPAWNS:
+                fork(slot)
+    for pid in children:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    for pid in children:
+        try:
+            os.waitpid(pid, 0)
+        except ChildProcessError:
+            pass
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    sys.path[:] = json.loads(sys.argv[2])
+    zygote_main(int(sys.argv[1]))
