@@ -131,7 +131,7 @@ def zygote_main(workers: int) -> None:
     stdin, fork `workers` workers (one core each where there are enough), replace each
     that dies, and kill them all at the end of stdin."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the sweep's to handle
-    from .workers import MAX_RESPAWNS, die_with_parent, preload
+    from .workers import MAX_RESPAWNS, core_of, die_with_parent, preload
 
     die_with_parent()
     import distributed  # noqa: F401
@@ -141,7 +141,6 @@ def zygote_main(workers: int) -> None:
     address = sys.stdin.readline().strip()
     if not address:
         os._exit(0)
-    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     children: dict[int, int] = {}  # pid → slot (its core)
     forked = 0
 
@@ -152,7 +151,7 @@ def zygote_main(workers: int) -> None:
         pid = os.fork()
         if pid == 0:
             try:
-                _serve(address, name, cpus[slot] if len(cpus) >= workers else None)
+                _serve(address, name, core_of(slot, workers))
             finally:
                 os._exit(0)
         children[pid] = slot

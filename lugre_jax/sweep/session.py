@@ -22,6 +22,7 @@ import numpy as np
 
 from ..model.names import ALL_NAMES, DEFAULTS
 from ..solver.settings import SolverSettings
+from ..solver.slots import Layout
 from ..solver.status import Status
 from .config import BATCHING
 
@@ -43,7 +44,7 @@ class SessionSpec:
     batching: str = "slots"
     width: int = 256
     segment: int = 2048
-    lanes: int = 32
+    lanes: int = Layout.lanes
 
     def base_values(self) -> dict[str, float]:
         return {**DEFAULTS, **dict(self.base)}
@@ -260,12 +261,17 @@ def doom(member: np.ndarray) -> None:
 _local = threading.local()  # a worker's threads each need slots of their own
 
 
-def open_session(spec: SessionSpec) -> None:
-    """This thread's session for `spec`, opened now (its compiled solve loaded): a Dask
-    worker's first task, sent before the members are ready (`DaskExecutor`)."""
+def _session(spec: SessionSpec) -> Session:
+    """This thread's session for `spec` (opened, its compiled solve loaded, on first use)."""
     sessions = _local.__dict__.setdefault("sessions", {})
-    if spec not in sessions:
-        sessions[spec] = Session(spec)
+    return sessions.get(spec) or sessions.setdefault(spec, Session(spec))
+
+
+def open_session(spec: SessionSpec) -> None:
+    """This thread's session for `spec`, opened now: a Dask worker's first task, sent
+    before the members are ready (`DaskExecutor`). Returns nothing: a task's result stays
+    in the worker's memory, and a session is not data to keep there."""
+    _session(spec)
 
 
 def solve_segment(spec: SessionSpec, segment) -> Rows:
@@ -273,13 +279,11 @@ def solve_segment(spec: SessionSpec, segment) -> Rows:
     work on a Dask cluster (stateless tasks). The session, and its compiled solve, stays
     with the thread for the next task."""
     doom(segment.member)
-    open_session(spec)
-    sessions = _local.sessions
-    session = sessions[spec]
+    session = _session(spec)
     try:
         rows = Rows.concatenate([session.solve(segment.member, segment.values),
                                  session.finish()])  # fmt: skip
     except Exception:
-        sessions.pop(spec, None)  # its slots may hold anything now
+        _local.sessions.pop(spec, None)  # its slots may hold anything now
         raise
     return rows.take_values(segment)

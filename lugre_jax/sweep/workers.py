@@ -165,6 +165,13 @@ def pin_to(cpu: int | None) -> None:
             pass
 
 
+def core_of(index: int, workers: int) -> int | None:
+    """The core that worker `index` of `workers` is pinned to: one each, where this process
+    may run on enough of them; None (unpinned) otherwise."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    return cpus[index % workers] if len(cpus) >= workers else None
+
+
 def parent_pid(pid: int) -> int | None:
     """The parent of process `pid`, if it is alive (not a zombie); None if not (Linux's
     /proc)."""
@@ -286,7 +293,6 @@ class WorkerPool:
         if workers < 1:
             raise ValueError(f"a worker pool needs at least 1 worker, got {workers}")
         self.size, self.cache_dir, self.pin, self.spec = workers, cache_dir, pin, spec
-        self.cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         self.workers: dict[int, _Worker] = {}
         self.respawned = 0
         self.deaths = 0
@@ -309,9 +315,7 @@ class WorkerPool:
         index = self._next_index
         self._next_index += 1
         ours, theirs = socket.socketpair()
-        cpu = None
-        if self.pin and len(self.cpus) >= self.size:
-            cpu = self.cpus[index % self.size]
+        cpu = core_of(index, self.size) if self.pin else None
         return index, ours, theirs, cpu
 
     def _start(self, command: list[str], fds: list[int]) -> subprocess.Popen:
@@ -548,7 +552,7 @@ class WorkerPool:
 
     def describe(self) -> dict[str, Any]:
         return {"kind": "process-pool", "workers": self.size, "pinned": self.pin
-                and len(self.cpus) >= self.size, "worker_deaths": self.deaths,
+                and core_of(0, self.size) is not None, "worker_deaths": self.deaths,
                 "seconds_to_ready": [round(s, 3) for s in self.ready_seconds],
                 # Per worker (by index): members solved, seconds busy solving, when its
                 # last rows came back (from the start of the last run: how even the split)
