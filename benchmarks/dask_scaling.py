@@ -19,7 +19,10 @@ compiled solve; `dask:N`: the same running cluster); and for `dask:N`, *fresh*: 
 cluster of N workers on that warm cache, its first sweep (what a user's new cluster pays
 when the machines' caches hold the solve already). Reported, medians over rounds: the
 process's wall seconds and members / wall second; from run.json, `members_per_second` (of
-the solve), `segment_seconds_median` and `seconds` (setup, solve, assemble, total).
+the solve), `segment_seconds_median`, `worker_ms_per_member` (`worker_seconds` ÷ members: the
+workers' own time per member, which compares executors whose calls differ in size: the
+pool's shrinking segments, whose slots carry over, against Dask's equal tasks, each run to
+its end) and `seconds` (setup, solve, assemble, total).
 
 The scheduler's own cost, on each `dask:N` cluster after its sweeps: `--tasks` no-op tasks
 (`abs`) through `Client.map` and one `gather` (seconds per task, amortized), and the round
@@ -127,6 +130,7 @@ def sweep(config: Path, out: Path, cache: Path, flags: list[str]) -> dict:
     return {"wall_s": wall, "members_per_wall_s": run["members"] / wall,
             "members_per_s": run["members_per_second"],
             "segment_seconds_median": run["segment_seconds_median"],
+            "worker_ms_per_member": 1e3 * run["worker_seconds"] / run["solved_this_run"],
             "seconds": run["seconds"], "retried_members": run["retried_members"]}  # fmt: skip
 
 
@@ -171,7 +175,7 @@ def summary(rounds: list[dict]) -> dict:
 
 def print_table(results: dict, members: int) -> None:
     header = ("runner", "cache", "wall s", "members/wall s", "members/s solve", "segment s",
-              "setup s", "solve s", "total s")  # fmt: skip
+              "worker ms/member", "setup s", "solve s", "total s")  # fmt: skip
     lines = [header]
     for runner, r in results.items():
         for state in ("cold", "warm", "fresh"):
@@ -181,7 +185,7 @@ def print_table(results: dict, members: int) -> None:
             parts = (f"{s['seconds'][k]:.1f}" for k in ("setup", "solve", "total"))
             lines.append((runner, state, f"{s['wall_s']:.1f}", f"{s['members_per_wall_s']:.0f}",
                           f"{s['members_per_s']:.0f}", f"{s['segment_seconds_median']:.2f}",
-                          *parts))  # fmt: skip
+                          f"{s['worker_ms_per_member']:.3f}", *parts))  # fmt: skip
     widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
     print(f"\n{members:,} members, medians over rounds")
     for line in lines:

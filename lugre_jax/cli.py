@@ -267,15 +267,17 @@ def _report_sweep(result, args) -> None:
 
 
 def cmd_worker(args) -> int:
-    """`dask worker` set up for lugre-jax: one thread, the environment before JAX. This
-    process becomes it (exec), so signals sent to it reach the worker."""
-    from .runtime import worker_environment
+    """`dask worker` set up for lugre-jax: one thread, the environment before JAX, a core
+    of its own (`dask_preload`). This process becomes it (exec), so signals sent to it
+    reach the worker."""
+    from .runtime import PIN_VARIABLE, worker_environment
 
     extra = args.dask[1:] if args.dask[:1] == ["--"] else args.dask
     command = [sys.executable, "-m", "distributed.cli.dask_worker", args.scheduler,
                "--nthreads", "1", "--nworkers", str(args.nworkers),
                "--preload", "lugre_jax.sweep.dask_preload", *extra]  # fmt: skip
-    os.execve(sys.executable, command, {**os.environ, **worker_environment()})
+    pin = {PIN_VARIABLE: "0"} if args.no_pin else {}
+    os.execve(sys.executable, command, {**os.environ, **worker_environment(), **pin})
 
 
 def _positive_float(text: str) -> float:
@@ -403,6 +405,9 @@ def build_parser() -> argparse.ArgumentParser:
     wk.add_argument("scheduler", metavar="ADDRESS", help="the scheduler, tcp://HOST:8786")
     wk.add_argument("--nworkers", type=_count, default=1, metavar="N",
                     help="worker processes on this machine (one per core, say)")
+    wk.add_argument("--no-pin", action="store_true",
+                    help="leave each worker free to run on any core (default: each pinned "
+                    "to a core no other lugre-jax worker here holds, while one is free)")
     wk.add_argument("dask", nargs=argparse.REMAINDER, metavar="...",
                     help="further `dask worker` options, after --")
     wk.set_defaults(func=cmd_worker)

@@ -33,6 +33,10 @@ def write_atomic(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+# "0" leaves a Dask worker unpinned (`lugre-jax worker --no-pin`; `sweep/dask_preload.py`).
+PIN_VARIABLE = "LUGRE_JAX_PIN"
+
+
 def worker_environment() -> dict[str, str]:
     """The environment of a process that solves, needed before anything is imported there:
 

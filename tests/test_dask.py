@@ -140,12 +140,15 @@ def wait_for_workers(address: str, count: int) -> None:
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """A scheduler and two workers started with `lugre-jax worker`, each with a cache
-    directory of its own, empty: as two machines of a real cluster."""
+    directory of its own, empty: as two machines of a real cluster. Their cores' locks in a
+    temporary directory of their own (`dask_preload.claim_core`), apart from any other
+    lugre-jax worker of this machine's."""
     root = tmp_path_factory.mktemp("cluster")
     with processes(root) as procs:
         address = procs.scheduler()
         for i in range(2):
-            procs.worker(address, f"worker-{i}", env={"LUGRE_JAX_CACHE": str(root / f"cache-{i}")})
+            procs.worker(address, f"worker-{i}", env={"LUGRE_JAX_CACHE": str(root / f"cache-{i}"),
+                                                      "TMPDIR": str(root)})  # fmt: skip
         wait_for_workers(address, 2)
         yield procs, address
 
@@ -202,6 +205,9 @@ def test_external_scheduler_matches_in_process(config, reference, cluster, tmp_p
     described = result.run["executor"]
     assert described["scheduler"] == address and described["cluster"] == "external"
     assert len(described["workers"]) == 2 and described["worker_problems"] == {}
+    if len(os.sched_getaffinity(0)) >= 2:  # each pinned to a core of its own
+        cores = list(described["cores"].values())
+        assert None not in cores and len(set(cores)) == 2, described["cores"]
     origins = [o for solves in described["solves"].values() for o in solves.values()
                if o not in ("file", "executable")]  # fmt: skip
     assert sorted(origins) == ["shared", "traced"], described["solves"]
@@ -258,6 +264,44 @@ def test_sweep_survives_killed_worker(config, reference, cluster, tmp_path):
     # Every member came back exactly once, those that died with the victim included.
     assert sorted(executor.yielded) == list(range(24))
     assert_same_table(result.table, reference)
+
+
+CLAIM = """
+import sys
+from lugre_jax.sweep.dask_preload import claim_core
+print(claim_core(sys.argv[1]), flush=True)
+sys.stdin.read()  # holds its core until its stdin closes
+"""
+
+
+def test_workers_claim_a_core_each(tmp_path):
+    """`claim_core`: processes pinned to distinct cores while any is free, the next one
+    unpinned, and a dead one's core free for the next (the OS releases its lock)."""
+    def claim():
+        proc = subprocess.Popen([sys.executable, "-c", CLAIM, str(tmp_path)], text=True,
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE)  # fmt: skip
+        core = proc.stdout.readline().strip()
+        return proc, None if core == "None" else int(core)
+
+    cpus = sorted(os.sched_getaffinity(0))
+    holders = [claim() for _ in cpus]
+    try:
+        assert sorted(core for _, core in holders) == cpus
+        extra, core = claim()
+        holders.append((extra, core))
+        assert core is None
+        first, freed = holders[0]
+        first.kill()
+        first.wait()
+        again, core = claim()
+        holders.append((again, core))
+        assert core == freed
+        pinned = os.sched_getaffinity(again.pid)  # its main thread's
+        assert pinned == {freed}
+    finally:
+        for proc, _ in holders:
+            proc.kill()
+            proc.wait()
 
 
 def test_unreachable_scheduler_raises_promptly():

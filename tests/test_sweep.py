@@ -131,8 +131,10 @@ def test_values_do_not_depend_on_order_or_segments(reference_sweep, small_config
 @pytest.mark.parametrize("total,parts,size", [(5000, 2, 2048), (300, 2, 2048),
                                                (9000, 3, 1000), (7, 2, 2048)])  # fmt: skip
 def test_segments_in_rounds_of_parts(total, parts, size):
-    """Dask's cut (`parts`): every member once, in cost order, in equal segments of at most
-    `size`, as many as a multiple of `parts` (so the last round keeps every thread busy)."""
+    """Dask's cut (`parts`): every member once, in equal segments of at most `size`, as
+    many as a multiple of `parts` (so the last round keeps every thread busy), each in cost
+    order and of equal predicted cost (dealt in turn: the sums differ by at most the spread
+    of one member's cost)."""
     from lugre_jax.model.names import DEFAULTS
     from lugre_jax.sweep.queue import predicted_cost, segments
 
@@ -142,10 +144,12 @@ def test_segments_in_rounds_of_parts(total, parts, size):
     sizes = [len(s.member) for s in cut]
     assert len(cut) % parts == 0 or total < parts
     assert max(sizes) <= size and max(sizes) - min(sizes) <= 1
-    order = np.concatenate([s.member for s in cut])
-    assert sorted(order) == list(range(total))
-    cost = predicted_cost({"m": block["m"][order]}, DEFAULTS, total)
-    assert np.all(np.diff(cost) <= 0)
+    assert sorted(np.concatenate([s.member for s in cut])) == list(range(total))
+    costs = [predicted_cost({"m": block["m"][s.member]}, DEFAULTS, len(s)) for s in cut]
+    assert all(np.all(np.diff(c) <= 0) for c in costs)
+    spread = np.ptp(np.concatenate(costs))
+    sums = [c.sum() for c in costs if len(c) == max(sizes)]
+    assert max(sums) - min(sums) <= spread
 
 
 def test_slots_agree_with_chunks(reference_sweep, small_config, tmp_path):

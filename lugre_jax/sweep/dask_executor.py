@@ -88,8 +88,9 @@ class _SchedulerExports:
 
 
 def worker_report(dask_worker=None) -> dict[str, Any]:
-    """What a Dask worker's set-up lacks (one line each), and where its compiled solves
-    came from (`compiled.origins`): run on every worker by `DaskExecutor`."""
+    """What a Dask worker's set-up lacks (one line each), where its compiled solves came
+    from (`compiled.origins`) and the core it is pinned to (None: unpinned): run on every
+    worker by `DaskExecutor`."""
     import os
     import sys
 
@@ -111,7 +112,9 @@ def worker_report(dask_worker=None) -> dict[str, Any]:
                         "start workers with --nthreads 1")
     from .. import compiled
 
-    return {"problems": problems, "solves": dict(compiled.origins)}
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    return {"problems": problems, "solves": dict(compiled.origins),
+            "core": cores[0] if len(cores) == 1 else None}  # fmt: skip
 
 
 def _identify(address: str, timeout: float) -> dict[str, Any]:
@@ -348,6 +351,7 @@ class DaskExecutor:
             # scheduler; "file" or "executable": this machine's cache, `compiled.origins`).
             "worker_problems": {w: r["problems"] for w, r in reports.items() if r["problems"]},
             "solves": {w: r["solves"] for w, r in reports.items()},
+            "cores": {w: r["core"] for w, r in reports.items()},  # None: unpinned
         }
 
     def close(self) -> None:

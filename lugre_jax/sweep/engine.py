@@ -278,6 +278,7 @@ def run_sweep(
             "slot_steps": stats.slot_steps,
             "member_steps": stats.member_steps,
             "segment_seconds_median": float(np.median(stats.seconds)) if stats.seconds else None,
+            "worker_seconds": float(sum(stats.seconds)),
             "status_counts": counts,
             "executor": executor.describe(),
             **provenance(),

@@ -5,7 +5,9 @@ but the members that remain when the queue runs out decide how long the last slo
 while the others idle, so the queue is ordered by predicted cost, most expensive first
 (within each block of `sampling.BLOCK` members: a sweep of any size stays in bounded
 memory). The chunked path (`batching = "chunks"`) cuts the same order into chunks of
-members of similar cost. The order is deterministic, which `--resume` relies on.
+members of similar cost; for Dask, whose tasks each drain their slots, the order is dealt
+into segments of equal predicted cost instead. The order is deterministic, which
+`--resume` relies on.
 """
 
 from __future__ import annotations
@@ -52,8 +54,9 @@ def segments(
     smallest: int = SMALLEST,
     parts: int | None = None,
 ) -> Iterator[Segment]:
-    """Segments of at most `size` members, most expensive first within each block;
-    members with `skip[member]` set (solved already) are left out.
+    """Segments of at most `size` members, most expensive first within each block (or,
+    with `parts`, within each segment); members with `skip[member]` set (solved already)
+    are left out.
 
     Given the number of members to hand out (`total`), the segments shrink as the queue
     runs out (guided self-scheduling: half of what is left per holder, at least
@@ -63,9 +66,13 @@ def segments(
     worker would hold its first two segments, the most expensive quarter of a sweep each.
 
     `parts` (with `total`), instead: segments of equal size (at most `size`), as many as a
-    multiple of `parts`. For executors whose every segment is a task run to its end, its
-    slots drained (Dask): there, shrinking segments would each pay the drain, and a round
-    of the last segments that is not a multiple of the threads leaves some of them idle.
+    multiple of `parts`, and of equal predicted cost: a block's members, in cost order, are
+    dealt to its segments in turn, so that each segment is in cost order too. For
+    executors whose every segment is a task run to its end, its slots drained (Dask):
+    there, shrinking segments would each pay the drain; a last round that is not a
+    multiple of the threads leaves some of them idle; and segments cut one after another
+    from the cost order differ in cost (of 5,000 members in 4, the first took so long
+    that its worker was still on it when the other had run the other three).
     """
     remaining = total
     if parts is not None and total:
@@ -78,14 +85,20 @@ def segments(
         if order == "cost":
             cost = predicted_cost({k: v[rows] for k, v in values.items()}, base, len(rows))
             rows = rows[np.argsort(-cost, kind="stable")]
+        if parts is not None and total:
+            cuts = start = 0  # this block's segments, sized as if cut one after another
+            while start < len(rows):
+                step = max(1, min(-(-remaining // left), len(rows) - start))
+                left, remaining = max(1, left - 1), remaining - step
+                start, cuts = start + step, cuts + 1
+            for first in range(cuts):  # dealt in turn
+                take = rows[first::cuts]
+                yield Segment(member[take], {k: v[take] for k, v in values.items()})
+            continue
         start = 0
         while start < len(rows):
             step = size
-            if parts is not None and total:
-                step = -(-remaining // left)
-                left = max(1, left - 1)
-                remaining -= min(step, len(rows) - start)
-            elif remaining is not None:
+            if remaining is not None:
                 step = min(size, max(smallest, -(-remaining // (2 * holders))))
                 remaining -= min(step, len(rows) - start)
             take = rows[start : start + step]
