@@ -12,6 +12,7 @@ scheduler and the client, and solved each member more slowly.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import tempfile
@@ -31,24 +32,23 @@ def claim_core(directory: str | os.PathLike | None = None) -> int | None:
     replacement worker gets its predecessor's core. Once per process."""
     if _held:
         return _held[0][0]
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    root = Path(directory or Path(tempfile.gettempdir()) / f"lugre-jax-cores-{os.getuid()}")
-    root.mkdir(parents=True, exist_ok=True)
-    for cpu in sorted(os.sched_getaffinity(0)):
-        handle = open(root / f"{cpu}.lock", "a+")  # noqa: SIM115 - held for the process's life
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        _held.append((cpu, handle))
-        for thread in os.listdir("/proc/self/task"):  # the threads Dask has started already
+    try:
+        root = Path(directory or Path(tempfile.gettempdir()) / f"lugre-jax-cores-{os.getuid()}")
+        root.mkdir(parents=True, exist_ok=True)
+        for cpu in sorted(os.sched_getaffinity(0)):
+            handle = open(root / f"{cpu}.lock", "a+")  # noqa: SIM115 - held while it lives
             try:
-                os.sched_setaffinity(int(thread), {cpu})
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
-                pass
-        return cpu
+                handle.close()
+                continue
+            _held.append((cpu, handle))
+            for thread in os.listdir("/proc/self/task"):  # the threads Dask started already
+                with contextlib.suppress(OSError):  # one that ended meanwhile
+                    os.sched_setaffinity(int(thread), {cpu})
+            return cpu
+    except (OSError, AttributeError):  # no affinity here (not Linux), no temporary directory
+        pass
     return None
 
 
