@@ -6,8 +6,8 @@
 any task, so the environment is in place before JAX and equinox are imported there: one
 XLA thread per worker, and equinox's runtime checks as NaN (`runtime.worker_environment`).
 Then a worker of one thread is pinned to a core of its own (`claim_core`), as the local
-pool's workers are: unpinned, two workers on two cores moved between them, beside the
-scheduler and the client, and solved each member more slowly.
+pool's workers are: unpinned, the two workers of a 2-core machine, sharing it with the
+scheduler and the client, solved each member more slowly (docs/performance.md).
 """
 
 from __future__ import annotations
