@@ -12,7 +12,6 @@ scheduler and the client, solved each member more slowly (docs/performance.md).
 
 from __future__ import annotations
 
-import contextlib
 import fcntl
 import os
 import tempfile
@@ -30,6 +29,8 @@ def claim_core(directory: str | os.PathLike | None = None) -> int | None:
     possible. A core is held by an exclusive lock on `directory`/CORE.lock (by default in
     the temporary directory, per user), which the OS releases when the process dies, so a
     replacement worker gets its predecessor's core. Once per process."""
+    from .workers import pin_to  # here: the environment above is set before its imports
+
     if _held:
         return _held[0][0]
     try:
@@ -43,9 +44,7 @@ def claim_core(directory: str | os.PathLike | None = None) -> int | None:
                 handle.close()
                 continue
             _held.append((cpu, handle))
-            for thread in os.listdir("/proc/self/task"):  # the threads Dask started already
-                with contextlib.suppress(OSError):  # one that ended meanwhile
-                    os.sched_setaffinity(int(thread), {cpu})
+            pin_to(cpu)  # the threads Dask has started already too
             return cpu
     except (OSError, AttributeError):  # no affinity here (not Linux), no temporary directory
         pass

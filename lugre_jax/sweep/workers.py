@@ -17,6 +17,7 @@ replaced; the members it held are solved again (`executors.Ledger`).
 from __future__ import annotations
 
 import collections
+import contextlib
 import multiprocessing.connection
 import os
 import signal
@@ -157,12 +158,17 @@ def die_with_parent() -> None:
 
 
 def pin_to(cpu: int | None) -> None:
-    """Run this process on core `cpu` only (None: anywhere), where the OS allows it."""
-    if cpu is not None and hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, {cpu})
-        except OSError:
-            pass
+    """Run this process, every thread it has started already, on core `cpu` only (None:
+    anywhere), where the OS allows it; threads it starts later inherit the core."""
+    if cpu is None or not hasattr(os, "sched_setaffinity"):
+        return
+    try:
+        threads = [int(thread) for thread in os.listdir("/proc/self/task")]
+    except OSError:  # no /proc: the calling thread only
+        threads = [0]
+    for thread in threads:
+        with contextlib.suppress(OSError):  # one that ended meanwhile
+            os.sched_setaffinity(thread, {cpu})
 
 
 def core_of(index: int, workers: int) -> int | None:
