@@ -1,7 +1,7 @@
 """The same sweep through the local worker pool and through Dask, cold and warm.
 
     .venv/bin/python -m benchmarks.dask_scaling [--members 5000] [--repeats 3] [--t1 1.5]
-        [--tasks 2000] [--out results/bench/dask_scaling.json] [--quick]
+        [--tasks 2000] [--alternating 5] [--out results/bench/dask_scaling.json] [--quick]
 
 One config (`lugre_jax.bench.members.write_config`: N four-parameter members, t1 = 1.5 s),
 run as whole `lugre-jax sweep CONFIG --out DIR --no-plots --no-progress` processes by:
@@ -22,7 +22,19 @@ process's wall seconds and members / wall second; from run.json, `members_per_se
 the solve), `segment_seconds_median`, `worker_ms_per_member` (`worker_seconds` ÷ members: the
 workers' own time per member, which compares executors whose calls differ in size: the
 pool's shrinking segments, whose slots carry over, against Dask's equal tasks, each run to
-its end) and `seconds` (setup, solve, assemble, total).
+its end) and `seconds` (setup, solve, assemble, total); and `cpu_s`, the CPU seconds (user
+and system) of the sweep's process and every process it started and waited for: for
+`pool:2` and `local:2` the whole sweep, workers included, which on 2 cores bounds its wall
+time from below at `cpu_s` / 2; for `dask:N` the client's process only.
+
+Then *alternating* (`--alternating K`): every runner's warm sweep in turn, K times (the
+order rotated each time), on one warm cache; each `dask:N` cluster started once for the
+whole phase, its first sweep not counted, so every `dask:N` sweep is a warm cluster's,
+beside a pool sweep of the same minute. Reported: medians, and the median over turns of
+each runner's ratio to the `pool:2` sweep of the same turn (wall, CPU, worker ms/member),
+which a change of the machine's speed between turns does not move. (Each warm sweep of
+the rounds above follows a cold one, minutes of compiling, of its own runner only: on
+this shared machine those scatter more.)
 
 The scheduler's own cost, on each `dask:N` cluster after its sweeps: `--tasks` no-op tasks
 (`abs`) through `Client.map` and one `gather` (seconds per task, amortized), and the round
@@ -35,6 +47,7 @@ import argparse
 import contextlib
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -58,7 +71,11 @@ class Cluster:
     def __init__(self, root: Path, workers: int, cache: Path):
         self.root, self.procs = root, []
         root.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ, LUGRE_JAX_CACHE=str(cache))
+        # A temporary directory of its own: its workers' cores (`dask_preload.claim_core`)
+        # are apart from another cluster's that is up at the same time, as on a machine
+        # of its own.
+        (root / "tmp").mkdir(exist_ok=True)
+        env = dict(os.environ, LUGRE_JAX_CACHE=str(cache), TMPDIR=str(root / "tmp"))
         file = root / "scheduler.json"
         command = [DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                    "--scheduler-file", str(file)]  # fmt: skip
@@ -121,13 +138,16 @@ def sweep(config: Path, out: Path, cache: Path, flags: list[str]) -> dict:
     command = [LUGRE_JAX, "sweep", str(config), "--out", str(out), "--no-plots",
                "--no-progress", *flags]  # fmt: skip
     env = dict(os.environ, LUGRE_JAX_CACHE=str(cache))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     done = subprocess.run(command, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{done.stderr[-3000:]}")
     run = json.loads((out / "run.json").read_text())
-    return {"wall_s": wall, "members_per_wall_s": run["members"] / wall,
+    return {"wall_s": wall, "cpu_s": cpu, "members_per_wall_s": run["members"] / wall,
             "members_per_s": run["members_per_second"],
             "segment_seconds_median": run["segment_seconds_median"],
             "worker_ms_per_member": 1e3 * run["worker_seconds"] / run["solved_this_run"],
@@ -161,6 +181,47 @@ def cold_and_warm(runner: str, config: Path, root: Path, tasks: int) -> dict:
     return out
 
 
+def alternating(runners, config: Path, root: Path, turns: int) -> dict:
+    """Warm sweeps of every runner in turn, `turns` times (see the module docstring)."""
+    work = Path(tempfile.mkdtemp(dir=root, prefix="alternating-"))
+    cache = work / "cache"
+    sweep(config, work / "prime", cache, ["--workers", "2"])  # the compile, not counted
+    clusters, flags = {}, {}
+    try:
+        for runner in runners:
+            kind, count = runner.split(":")
+            if kind == "dask":
+                clusters[runner] = cluster = Cluster(work / runner.replace(":", "-"),
+                                                     int(count), cache)  # fmt: skip
+                flags[runner] = ["--scheduler", cluster.address]
+                sweep(config, work / f"{runner.replace(':', '-')}-first", cache,
+                      flags[runner])  # its fresh sweep, not counted  # fmt: skip
+            else:
+                flags[runner] = ["--workers", count] if kind == "pool" else ["--scheduler",
+                                                                             runner]  # fmt: skip
+        sweeps = {runner: [] for runner in runners}
+        for turn in range(turns):
+            order = runners[turn % len(runners):] + runners[:turn % len(runners)]
+            for runner in order:
+                out = work / f"{runner.replace(':', '-')}-{turn}"
+                sweeps[runner].append(sweep(config, out, cache, flags[runner]))
+    finally:
+        for cluster in clusters.values():
+            cluster.close()
+    keys = ("wall_s", "cpu_s", "worker_ms_per_member", "members_per_s")
+    result = {}
+    for runner, runs in sweeps.items():
+        result[runner] = {k: statistics.median(r[k] for r in runs) for k in keys}
+        if "pool:2" in sweeps:  # CPU: of the whole sweep, not for `dask:N` (its client's)
+            compared = ("wall_s", "worker_ms_per_member") + (("cpu_s",) if not runner.startswith(
+                "dask") else ())  # fmt: skip
+            for k in compared:
+                result[runner][f"{k}_vs_pool"] = statistics.median(
+                    r[k] / p[k] for r, p in zip(runs, sweeps["pool:2"], strict=True))
+        result[runner]["turns"] = runs
+    return result
+
+
 def summary(rounds: list[dict]) -> dict:
     """Medians over rounds of every figure, per state (and of the scheduler's cost)."""
     out = {}
@@ -173,9 +234,9 @@ def summary(rounds: list[dict]) -> dict:
     return out
 
 
-def print_table(results: dict, members: int) -> None:
-    header = ("runner", "cache", "wall s", "members/wall s", "members/s solve", "segment s",
-              "worker ms/member", "setup s", "solve s", "total s")  # fmt: skip
+def print_table(results: dict, members: int, alternated: dict, turns: int) -> None:
+    header = ("runner", "cache", "wall s", "CPU s", "members/wall s", "members/s solve",
+              "segment s", "worker ms/member", "setup s", "solve s", "total s")  # fmt: skip
     lines = [header]
     for runner, r in results.items():
         for state in ("cold", "warm", "fresh"):
@@ -183,13 +244,24 @@ def print_table(results: dict, members: int) -> None:
                 continue
             s = r[state]
             parts = (f"{s['seconds'][k]:.1f}" for k in ("setup", "solve", "total"))
-            lines.append((runner, state, f"{s['wall_s']:.1f}", f"{s['members_per_wall_s']:.0f}",
+            lines.append((runner, state, f"{s['wall_s']:.1f}", f"{s['cpu_s']:.1f}",
+                          f"{s['members_per_wall_s']:.0f}",
                           f"{s['members_per_s']:.0f}", f"{s['segment_seconds_median']:.2f}",
                           f"{s['worker_ms_per_member']:.3f}", *parts))  # fmt: skip
     widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
     print(f"\n{members:,} members, medians over rounds")
     for line in lines:
         print("  ".join(cell.rjust(w) for cell, w in zip(line, widths, strict=True)))
+    if alternated:
+        print(f"\nalternating warm sweeps, medians over {turns} turns (ratio: to the pool's "
+              "sweep of the same turn)")
+        for runner, r in alternated.items():
+            cpu = f"{r['cpu_s_vs_pool']:.2f}× CPU, " if "cpu_s_vs_pool" in r else ""
+            ratios = (f"  ({r['wall_s_vs_pool']:.2f}× wall, {cpu}"
+                      f"{r['worker_ms_per_member_vs_pool']:.2f}× worker ms/member)"
+                      if "wall_s_vs_pool" in r else "")  # fmt: skip
+            print(f"  {runner:>8}: {r['wall_s']:.2f} s wall, {r['cpu_s']:.2f} CPU s, "
+                  f"{r['worker_ms_per_member']:.3f} worker ms/member{ratios}")
     for runner, r in results.items():
         if "scheduler" in r:
             s = r["scheduler"]
@@ -207,24 +279,29 @@ def main(argv=None) -> int:
     parser.add_argument("--t1", type=float, default=1.5)
     parser.add_argument("--tasks", type=int, default=2000, help="no-op tasks per cluster")
     parser.add_argument("--runners", nargs="+", default=RUNNERS, choices=RUNNERS)
-    parser.add_argument("--quick", action="store_true", help="500 members, 1 round")
+    parser.add_argument("--alternating", type=int, default=5, metavar="K",
+                        help="turns of alternating warm sweeps (0: none)")
+    parser.add_argument("--quick", action="store_true", help="500 members, 1 round, 2 turns")
     parser.add_argument("--out", metavar="FILE.json", help="write the results as JSON")
     args = parser.parse_args(argv)
     if args.quick:
-        args.members, args.repeats, args.tasks = 500, 1, 500
+        args.members, args.repeats, args.tasks, args.alternating = 500, 1, 500, 2
     with tempfile.TemporaryDirectory(prefix="lugre-dask-") as tmp:
         root = Path(tmp)
         config = write_config(root, args.members, t1=args.t1)
         rounds = alternate([lambda r=r: cold_and_warm(r, config, root, args.tasks)
                             for r in args.runners], args.repeats)  # fmt: skip
+        alternated = (alternating(list(args.runners), config, root, args.alternating)
+                      if args.alternating else {})  # fmt: skip
     results = {r: {**summary(rs), "rounds": rs} for r, rs in zip(args.runners, rounds,
                                                                  strict=True)}  # fmt: skip
-    print_table(results, args.members)
+    print_table(results, args.members, alternated, args.alternating)
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"members": args.members, "t1": args.t1,
                                    "repeats": args.repeats, "runners": results,
+                                   "alternating": alternated,
                                    "load_average": os.getloadavg()}, indent=1) + "\n")  # fmt: skip
     return 0
 
