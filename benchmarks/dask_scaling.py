@@ -154,9 +154,20 @@ def sweep(config: Path, out: Path, cache: Path, flags: list[str]) -> dict:
             "seconds": run["seconds"], "retried_members": run["retried_members"]}  # fmt: skip
 
 
+def _name(runner: str) -> str:
+    """`runner` as a file name."""
+    return runner.replace(":", "-")
+
+
+def _local_flags(runner: str) -> list[str]:
+    """The `lugre-jax sweep` flags of a runner that needs no cluster (`pool:N`, `local:N`)."""
+    kind, count = runner.split(":")
+    return ["--workers", count] if kind == "pool" else ["--scheduler", runner]
+
+
 def cold_and_warm(runner: str, config: Path, root: Path, tasks: int) -> dict:
     """One round of `runner`: a cold sweep, then a warm one (see the module docstring)."""
-    work = Path(tempfile.mkdtemp(dir=root, prefix=runner.replace(":", "-") + "-"))
+    work = Path(tempfile.mkdtemp(dir=root, prefix=_name(runner) + "-"))
     cache = work / "cache"
     kind, count = runner.split(":")
     out = {}
@@ -174,7 +185,7 @@ def cold_and_warm(runner: str, config: Path, root: Path, tasks: int) -> dict:
         finally:
             cluster.close()
     else:
-        flags = ["--workers", count] if kind == "pool" else ["--scheduler", runner]
+        flags = _local_flags(runner)
         for state in ("cold", "warm"):
             out[state] = sweep(config, work / state, cache, flags)
     print(json.dumps({"runner": runner, **out}), flush=True)
@@ -191,20 +202,20 @@ def alternating(runners, config: Path, root: Path, turns: int) -> dict:
         for runner in runners:
             kind, count = runner.split(":")
             if kind == "dask":
-                clusters[runner] = cluster = Cluster(work / runner.replace(":", "-"),
-                                                     int(count), cache)  # fmt: skip
+                clusters[runner] = cluster = Cluster(work / _name(runner), int(count), cache)
                 flags[runner] = ["--scheduler", cluster.address]
-                sweep(config, work / f"{runner.replace(':', '-')}-first", cache,
+                sweep(config, work / f"{_name(runner)}-first", cache,
                       flags[runner])  # its fresh sweep, not counted  # fmt: skip
             else:
-                flags[runner] = ["--workers", count] if kind == "pool" else ["--scheduler",
-                                                                             runner]  # fmt: skip
-        sweeps = {runner: [] for runner in runners}
-        for turn in range(turns):
-            order = runners[turn % len(runners):] + runners[:turn % len(runners)]
-            for runner in order:
-                out = work / f"{runner.replace(':', '-')}-{turn}"
-                sweeps[runner].append(sweep(config, out, cache, flags[runner]))
+                flags[runner] = _local_flags(runner)
+        done = {runner: 0 for runner in runners}
+
+        def one(runner: str) -> dict:
+            done[runner] += 1
+            return sweep(config, work / f"{_name(runner)}-{done[runner]}", cache, flags[runner])
+
+        sweeps = dict(zip(runners, alternate([lambda r=r: one(r) for r in runners], turns,
+                                             rotate=True), strict=True))  # fmt: skip
     finally:
         for cluster in clusters.values():
             cluster.close()

@@ -74,11 +74,16 @@ def median_time(fn, repeats: int, warmup: bool = True) -> tuple[float, object]:
     return float(np.median(times)), out
 
 
-def alternate(fns, rounds: int) -> list[list]:
+def alternate(fns, rounds: int, *, rotate: bool = False) -> list[list]:
     """Each of `fns` once per round, in turn, for `rounds` rounds, so that a change of the
-    machine's load between rounds weighs on all of them: one list of results per function."""
+    machine's load between rounds weighs on all of them: one list of results per function.
+    `rotate`: each round starts one function later (none always runs first, or after the
+    same one)."""
     out = [[] for _ in fns]
-    for _ in range(rounds):
-        for fn, done in zip(fns, out, strict=True):
-            done.append(fn())
+    for turn in range(rounds):
+        order = list(range(len(fns)))
+        if rotate:
+            order = order[turn % len(fns):] + order[:turn % len(fns)]
+        for i in order:
+            out[i].append(fns[i]())
     return out
