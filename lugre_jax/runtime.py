@@ -3,7 +3,10 @@ the environment of a process that solves (set before JAX and equinox are importe
 
 from __future__ import annotations
 
+import contextlib
 import os
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 # One XLA thread per solving process: the solve is a sequential while loop, and two
@@ -25,12 +28,39 @@ def cache_dir() -> Path | None:
     return Path(env) if env else default_cache_dir()
 
 
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside `path`; once the block has written it, fsync it and
+    rename it over `path`, then fsync the directory: a reader (another process of the
+    cache, a `--resume` after a power loss) sees the old file or the whole new one, never
+    part of it. On any failure (a full disk) the temporary file is removed."""
+    # pid and thread: two threads of one process (a sweep's preload and its workers'
+    # readers) may write the same name at once.
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
+    try:
+        yield tmp
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make a rename in `directory` durable (best effort: some filesystems refuse it)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write `data` to `path` by a rename: a reader sees the old file or the whole new one
-    (processes share the cache directory)."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    """Write `data` to `path` atomically and durably (`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 # "0" leaves a Dask worker unpinned (`lugre-jax worker --no-pin`; `sweep/dask_preload.py`).

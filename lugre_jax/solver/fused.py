@@ -44,7 +44,6 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
-from diffrax._local_interpolation import ThirdOrderHermitePolynomialInterpolation
 
 
 class _Tableau:
@@ -75,7 +74,7 @@ class _FusedKvaerno(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
     """
 
     term_structure: ClassVar = diffrax.AbstractTerm
-    interpolation_cls: ClassVar = ThirdOrderHermitePolynomialInterpolation.from_k
+    interpolation_cls: ClassVar = diffrax.ThirdOrderHermitePolynomialInterpolation.from_k
 
     root_finder: optx.AbstractRootFinder
     root_find_max_steps: int = _CHORD_ITERATIONS  # fixed: the iterations are unrolled

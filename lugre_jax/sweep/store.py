@@ -19,7 +19,6 @@ the table is assembled.
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import fcntl
 import json
@@ -30,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from ..runtime import atomic_path, write_atomic
+
 PASSES = ("main", "retry")  # a member's row from a later pass replaces its earlier one
 GLOBAL_SENSITIVITY = "global_sensitivity.json"  # Sobol/Morris indices, where asked for
 
@@ -38,22 +39,8 @@ class StoreError(Exception):
     """The output directory cannot be used as asked (exit code 2)."""
 
 
-@contextlib.contextmanager
-def _atomic(path: Path):
-    """Yield a temporary path beside `path`; on success, fsync it and rename it over `path`."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        yield tmp
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def atomic_write_json(path: Path, data: dict[str, Any]) -> None:
-    with _atomic(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
+    write_atomic(path, (json.dumps(data, indent=2, default=str) + "\n").encode())
 
 
 def write_table(path: Path, columns: dict[str, np.ndarray]) -> None:
@@ -61,7 +48,7 @@ def write_table(path: Path, columns: dict[str, np.ndarray]) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         pq.write_table(pa.table(columns), tmp)
 
 
