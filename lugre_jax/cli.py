@@ -93,19 +93,22 @@ def cmd_steady(args) -> int:
     if problems := physical_problems(values):
         raise ParameterError(problems[0])
     names = ALL_NAMES if args.all else PARAM_NAMES
-    out = steady_summary(values, tuple(names))
+    out = steady_summary(values, tuple(names), args.friction)
     if not out["converged"]:
         print("no sliding steady state: the load does not overcome Coulomb friction "
               "((m0 + m)·g <= Fc)")  # fmt: skip
         return 1
     out.pop("converged")
-    if args.json:
-        print(json.dumps(out))
+    if args.json:  # z_plateau null: a friction model without bristle state
+        print(json.dumps({k: _json_safe(v) for k, v in out.items()}))
         return 0
     print(f"v_plateau   {out['v_plateau']:.9g} m/s")
     print(f"p2_plateau  {out['p2_plateau']:.9g} Pa")
     print(f"F_plateau   {out['F_plateau']:.9g} N")
-    print(f"z_plateau   {out['z_plateau']:.9g} m")
+    if math.isnan(out["z_plateau"]):
+        print(f"z_plateau   - ({args.friction} friction has no bristle state)")
+    else:
+        print(f"z_plateau   {out['z_plateau']:.9g} m")
     print("\nelasticity (theta/v)·dv/dtheta, exact (implicit function theorem):")
     print(f"{'param':<8} {'value':>12} {'unit':<16} {'elasticity':>12}")
     for name in names:
@@ -363,6 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "elasticity of the plateau velocity to every parameter.")  # fmt: skip
     st.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     st.add_argument("--all", action="store_true", help="include the regularization constants")
+    st.add_argument("--friction", default="lugre", choices=_FRICTIONS,
+                    help="friction model (coulomb and stribeck have no z_plateau)")
     st.add_argument("--json", action="store_true", help="print one JSON object")
     st.set_defaults(func=cmd_steady)
 

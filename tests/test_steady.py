@@ -53,3 +53,37 @@ def test_table1_plateau_is_not_the_reported_one(table1):
     # The honest statement of the README: Table 1 gives ~0.0518 m/s, not 0.061.
     assert float(steady_state(table1).v) == pytest.approx(0.051847, rel=1e-5)
     assert isinstance(lj.steady_state, type(steady_state))
+
+
+@pytest.mark.parametrize("friction", ["coulomb", "stribeck", "dahl", "lugre"])
+def test_bristle_deflection_only_where_there_are_bristles(table1, friction):
+    s = steady_state(table1, friction=friction)
+    assert bool(s.converged) and np.isfinite(float(s.v))
+    if friction in ("coulomb", "stribeck"):  # static maps of v: no bristle state
+        assert np.isnan(float(s.z))
+    else:  # σ0·z is the friction force without its viscous part
+        z = float(s.friction - table1.sigma2 * s.v) / table1.sigma0
+        assert float(s.z) == pytest.approx(z, rel=1e-12)
+        assert float(s.z) > 0
+
+
+def test_steady_json_reports_no_bristles_as_null(capsys):
+    import json
+
+    from lugre_jax.cli import main
+
+    assert main(["steady", "--friction", "coulomb", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["z_plateau"] is None
+    assert out["v_plateau"] == pytest.approx(float(steady_state(lj.Params(), friction="coulomb").v))
+    assert main(["steady", "--friction", "dahl", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["z_plateau"] > 0
+
+
+def test_no_status_for_invalid_params():
+    # Non-physical members are refused before a solve (no run could report a status for
+    # them); the enum holds exactly the outcomes a solve produces.
+    assert [s.label for s in lj.Status] == ["ok", "end_of_stroke", "max_steps", "nonfinite",
+                                            "solver_failed"]  # fmt: skip
+    with pytest.raises(lj.ParameterError):
+        lj.Params(m=-1.0)

@@ -20,7 +20,7 @@ class SteadyState(NamedTuple):
     v: jax.Array  # plateau velocity [m/s]
     p2: jax.Array  # plateau pressure [Pa]
     friction: jax.Array  # friction force g(v) + σ2·v [N]
-    z: jax.Array  # bristle deflection g(v)/σ0 [m]
+    z: jax.Array  # bristle deflection g(v)/σ0 [m]; NaN for a model without bristles
     converged: jax.Array  # bool
 
 
@@ -35,6 +35,16 @@ def sliding_friction(v, p: Params, friction: str = "lugre"):
     if friction in ("coulomb", "dahl"):  # Dahl settles to σ0·z = Fc
         return p.Fc + p.sigma2 * v
     raise ValueError(f"no steady state for friction model '{friction}'")
+
+
+def bristle_deflection(v, p: Params, friction: str = "lugre"):
+    """Steady bristle deflection z = g(v)/σ0 [m] (Dahl: Fc/σ0), NaN where the model has no
+    bristle state (coulomb, stribeck: a static map of v whose z is a dummy, not a value)."""
+    from .friction import get
+
+    if get(friction).state_size == 0:
+        return jnp.full_like(v, jnp.nan)
+    return (sliding_friction(v, p, friction) - p.sigma2 * v) / p.sigma0
 
 
 def residual(v, p: Params, friction: str = "lugre"):
@@ -69,42 +79,45 @@ def steady_state(
         v=v,
         p2=(p.A2 * v / p.C) ** 2,
         friction=sliding_friction(v, p, friction),
-        z=(sliding_friction(v, p, friction) - p.sigma2 * v) / p.sigma0,
+        z=bristle_deflection(v, p, friction),
         converged=converged,
     )
 
 
-def steady_velocity(params: Params) -> jax.Array:
-    return steady_state(params).v
+def steady_velocity(params: Params, friction: str = "lugre") -> jax.Array:
+    return steady_state(params, friction=friction).v
 
 
-def elasticities(params: Params, names) -> dict[str, jax.Array]:
+def elasticities(params: Params, names, friction: str = "lugre") -> dict[str, jax.Array]:
     """Exact elasticities (θ/v)·∂v/∂θ of the plateau velocity to each named parameter."""
-    grads = jax.grad(steady_velocity)(params)
-    v = steady_velocity(params)
+    grads = jax.grad(lambda q: steady_velocity(q, friction))(params)
+    v = steady_velocity(params, friction)
     return {name: getattr(grads, name) * getattr(params, name) / v for name in names}
 
 
-def summary(params: Params, names) -> dict[str, jax.Array]:
-    """The plateau, its pressure, friction force and bristle deflection, whether there is
-    one, and the elasticities of the plateau velocity to `names`: what `lugre-jax steady`
-    prints, as one function (compiled once per machine: `steady_summary`)."""
-    state = steady_state(params)
+def summary(params: Params, names, friction: str = "lugre") -> dict[str, jax.Array]:
+    """The plateau, its pressure, friction force and bristle deflection (NaN without
+    bristles), whether there is one, and the elasticities of the plateau velocity to
+    `names`: what `lugre-jax steady` prints, as one function (compiled once per machine:
+    `steady_summary`)."""
+    state = steady_state(params, friction=friction)
     return {"v_plateau": state.v, "p2_plateau": state.p2, "F_plateau": state.friction,
             "z_plateau": state.z, "converged": state.converged,
-            "elasticities": elasticities(params, names)}  # fmt: skip
+            "elasticities": elasticities(params, names, friction)}  # fmt: skip
 
 
-def steady_summary(values: dict[str, float], names: tuple[str, ...]) -> dict:
+def steady_summary(values: dict[str, float], names: tuple[str, ...],
+                   friction: str = "lugre") -> dict:  # fmt: skip
     """`summary` of the member `values` (every name of `ALL_NAMES`) as Python values,
-    through a traced function exported for the next process (`lugre_jax.compiled`)."""
+    through a traced function exported for the next process (`lugre_jax.compiled`).
+    `z_plateau` is NaN for a friction model without bristle state."""
     import numpy as np
 
     from ..compiled import columns_example, exported
     from .params import ALL_NAMES
 
-    fn = exported("steady", lambda: lambda columns: summary(Params(**columns), names),
-                  (columns_example(()),), names)  # fmt: skip
+    fn = exported("steady", lambda: lambda columns: summary(Params(**columns), names, friction),
+                  (columns_example(()),), (names, friction))  # fmt: skip
     out = jax.device_get(fn({k: np.asarray(values[k], dtype=np.float64) for k in ALL_NAMES}))
     result = {k: float(v) for k, v in out.items() if k not in ("converged", "elasticities")}
     result["converged"] = bool(out["converged"])

@@ -13,7 +13,8 @@ class Status(enum.IntEnum):
     MAX_STEPS = 2
     NONFINITE = 3
     SOLVER_FAILED = 4
-    INVALID_PARAMS = 5
+    # No code for non-physical parameters: they are refused before anything is solved
+    # (`model.names.physical_problems`, `Params`' checks), so no member could carry it.
 
     @property
     def label(self) -> str:
