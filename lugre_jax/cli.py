@@ -119,7 +119,12 @@ def cmd_steady(args) -> int:
 
 def cmd_report(args) -> int:
     from .studies.report import write_report
+    from .sweep.store import SweepStore
 
+    if damaged := SweepStore(args.dir).unreadable_table():  # named here, not by pyarrow
+        path, reason = damaged
+        raise UsageError(f"{path}: {reason}; `lugre-jax sweep CONFIG --out {args.dir} "
+                         "--resume` assembles the table again from its parts")  # fmt: skip
     try:
         path = write_report(args.dir)
     except FileNotFoundError as exc:
@@ -449,8 +454,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("lugre-jax: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:
-        from .sweep.engine import SweepInterrupted, WriteFailed
+        from .sweep.engine import SweepInterrupted
         from .sweep.executors import SweepFailed
+        from .sweep.store import WriteFailed
 
         if isinstance(exc, SweepInterrupted):
             print(f"lugre-jax: {exc}", file=sys.stderr)

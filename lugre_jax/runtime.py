@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import os
 import threading
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -97,6 +98,9 @@ def configure(cache_dir_override: str | os.PathLike | None = None, *, cache: boo
     path = Path(env or cache_dir_override or default_cache_dir())
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
+    # A cache entry that cannot be written (a full disk) only costs the next process a
+    # compile; JAX's warning of it would stand beside the one line of a failed sweep.
+    warnings.filterwarnings("ignore", message="Error writing persistent compilation cache")
     # Cache every compilation that takes noticeable time (the default skips < 1 s ones).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

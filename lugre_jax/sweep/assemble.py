@@ -17,7 +17,7 @@ from ..solver.status import labels
 from . import sampling
 from .config import SweepConfig
 from .size import Sizing
-from .store import SweepStore, write_table
+from .store import SweepStore, read_checked, write_table, writing
 
 
 def column_order(config: SweepConfig) -> list[str]:
@@ -28,6 +28,36 @@ def column_order(config: SweepConfig) -> list[str]:
         order += [derivative_name(m, p) for m in sens.metrics for p in sens.wrt]
         order += [elasticity_name(m, p) for m in sens.metrics for p in sens.wrt]
     return order
+
+
+def part_columns(config: SweepConfig) -> list[str]:
+    """The columns every part of `config`'s sweep holds (`engine._save`)."""
+    made = {"pass"}
+    sens = config.sensitivity
+    if sens is not None:
+        made |= {elasticity_name(m, p) for m in sens.metrics for p in sens.wrt}
+    return [name for name in column_order(config) if name not in made]
+
+
+def set_aside_damaged(store: SweepStore, config: SweepConfig, members: int) -> list[str]:
+    """Rename every saved part that cannot be read, lacks a column or names members that
+    are not this sweep's (a crash of the machine, a user's edit) out of the parts, so that
+    its members are solved again; return a line for each."""
+    expected = set(part_columns(config))
+    lines = []
+    for path in store.part_files():
+        table, reason = read_checked(path)  # every page: a part is small
+        if reason is None and (missing := sorted(expected - set(table.column_names))):
+            reason = f"not a part of this sweep (no column {missing[0]})"
+        if reason is None and len(table):
+            member = table["member"].to_numpy()
+            if member.min() < 0 or member.max() >= members:
+                reason = f"not a part of this sweep (members beyond 0..{members - 1})"
+        if reason is not None:
+            moved = store.set_aside(path)
+            lines.append(f"{path}: {reason}; moved to {moved.name}, its members are solved "
+                         "again")  # fmt: skip
+    return lines
 
 
 def _finish(columns: dict[str, np.ndarray], config: SweepConfig, pass_name: str) -> dict:
@@ -74,7 +104,8 @@ def assemble(store: SweepStore, config: SweepConfig, members: int, sizing: Sizin
         counts.update(table["status"].value_counts().to_dict())
         write_table(store.results_path, {k: table[k].to_numpy() for k in table.columns})
         return table, {str(k): int(v) for k, v in counts.items()}, store.results_path
-    store.dataset_dir.mkdir(exist_ok=True)
+    with writing(store.dataset_dir):
+        store.dataset_dir.mkdir(exist_ok=True)
     for i, columns in enumerate(_parts(store, config, members)):
         np.add.at(seen, columns["member"], 1)
         counts.update(Counter(columns["status"].tolist()))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import sys
 import threading
 import time
 from pathlib import Path
@@ -19,13 +20,13 @@ import numpy as np
 from ..solver.status import Status
 from . import queue as queue_mod
 from . import sampling
-from .assemble import assemble
+from .assemble import assemble, set_aside_damaged
 from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
 from .executors import IN_FLIGHT, Executor, InProcess
 from .provenance import provenance
 from .session import Rows, SessionSpec
 from .size import check_size
-from .store import SweepStore, atomic_write_json
+from .store import SweepStore, atomic_write_json, writing
 
 
 class SweepInterrupted(Exception):
@@ -37,10 +38,6 @@ class SweepInterrupted(Exception):
             f"interrupted: {done} of {total} members saved in {store.root}; "
             "continue with --resume"
         )
-
-
-class WriteFailed(Exception):
-    """A result could not be written (a full disk, a lost mount): what was saved stays."""
 
 
 @dataclasses.dataclass
@@ -105,10 +102,7 @@ class _Stats:
 def _save(store: SweepStore, pass_name: str, rows: Rows) -> None:
     columns = {"member": rows.columns["member"], **rows.values,
                **{k: v for k, v in rows.columns.items() if k != "member"}}  # fmt: skip
-    try:
-        store.write_part(pass_name, columns)
-    except OSError as exc:
-        raise WriteFailed(f"writing {store.parts_dir} failed: {exc}") from exc
+    store.write_part(pass_name, columns)  # WriteFailed where the disk refuses it
 
 
 def _preload(plots: bool) -> None:
@@ -187,7 +181,7 @@ def run_sweep(
 
     Raises `ConfigError` (bad or non-physical members), `SizeError` (too large for this
     machine) and `StoreError` (DIR unusable or in use) before writing anything;
-    `SweepInterrupted` on Ctrl-C and `WriteFailed` on a failed write, both after saving
+    `SweepInterrupted` on Ctrl-C and `store.WriteFailed` on a failed write, both after saving
     the finished members.
     """
     started = dt.datetime.now(dt.UTC)
@@ -215,6 +209,8 @@ def run_sweep(
         raise
     try:
         store.create({"config_sha256": sha, "members": members, "config": config.resolved()})
+        for line in set_aside_damaged(store, config, members):  # solved again below
+            print(f"lugre-jax: warning: {line}", file=sys.stderr)
         done = store.done(members)
         already = int(done.sum())
         base = config.base_values()
@@ -298,9 +294,11 @@ def run_sweep(
             plot_started = time.perf_counter()
             from .. import plots as plots_mod
 
-            plots_mod.sweep_figure(table, sampling.varied_names(config),
-                                   store.plots_dir / "sweep.png", log_names=_log_names(config),
-                                   sensitivity=config.sensitivity)  # fmt: skip
+            figure = store.plots_dir / "sweep.png"
+            with writing(figure):  # matplotlib writes it: a full disk is an OSError there
+                plots_mod.sweep_figure(table, sampling.varied_names(config), figure,
+                                       log_names=_log_names(config),
+                                       sensitivity=config.sensitivity)  # fmt: skip
             plot_seconds = time.perf_counter() - plot_started
         run["seconds"] = {
             "setup": setup_seconds, "solve": solve_seconds, "assemble": assemble_seconds,

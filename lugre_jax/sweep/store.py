@@ -7,7 +7,10 @@ Layout of DIR:
 - `manifest.json`: the config's hash and size, written first; `--resume` checks it.
 - `parts/<pass>-<n>.parquet`: the members finished in one call of a worker (with their
   varied parameters), each file written to a temporary name, fsync-ed, then renamed: a
-  file is either complete or absent, whatever interrupts the run.
+  file is either complete or absent, whatever interrupts the run. A part that cannot be
+  read all the same (a crash of the machine, a user's edit) is renamed `*.damaged` on
+  `--resume` and its members are solved again (`assemble.set_aside_damaged`). A write the
+  disk refuses is `WriteFailed`, naming the file.
 - at the end, `results.parquet` (one row per member, in member order) or, for a table
   too large for one file in memory, `results/`: a partitioned parquet dataset that
   pandas, pyarrow and Dask read as one table (`pd.read_parquet("DIR/results")`);
@@ -19,6 +22,7 @@ the table is assembled.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import json
@@ -39,8 +43,29 @@ class StoreError(Exception):
     """The output directory cannot be used as asked (exit code 2)."""
 
 
+class WriteFailed(Exception):
+    """A file of DIR could not be written (a full disk, a file-size limit, a lost mount):
+    what was saved before stays, and `--resume` continues (exit code 1)."""
+
+
+def write_failure(path: Path, exc: OSError) -> WriteFailed:
+    """`exc`, raised writing `path`, as one line naming its directory and the error."""
+    reason = f"[Errno {exc.errno}] {os.strerror(exc.errno)}" if exc.errno else str(exc)
+    return WriteFailed(f"{path.parent}: cannot write {path.name}: {reason}")
+
+
+@contextlib.contextmanager
+def writing(path: Path) -> Iterator[None]:
+    """Turn an OSError of the block, which writes `path`, into `WriteFailed`."""
+    try:
+        yield
+    except OSError as exc:
+        raise write_failure(path, exc) from exc
+
+
 def atomic_write_json(path: Path, data: dict[str, Any]) -> None:
-    write_atomic(path, (json.dumps(data, indent=2, default=str) + "\n").encode())
+    with writing(path):
+        write_atomic(path, (json.dumps(data, indent=2, default=str) + "\n").encode())
 
 
 def write_table(path: Path, columns: dict[str, np.ndarray]) -> None:
@@ -48,8 +73,25 @@ def write_table(path: Path, columns: dict[str, np.ndarray]) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    with atomic_path(path) as tmp:
+    with writing(path), atomic_path(path) as tmp:
         pq.write_table(pa.table(columns), tmp)
+
+
+def read_checked(path: Path, *, footer: bool = False) -> tuple[Any, str | None]:
+    """(the parquet file `path` as a pyarrow table, None), or (None, why it cannot be read,
+    in a few words). `footer`: read its metadata only (enough for a truncated file or one
+    that is not parquet), not every page."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        return (pq.read_metadata(path) if footer else pq.read_table(path)), None
+    except (OSError, pa.ArrowException) as exc:  # ArrowInvalid: no parquet magic bytes, ...
+        return None, f"damaged, not a readable parquet file ({str(exc).splitlines()[0]})"
+
+
+# A damaged part is renamed to end in this: out of the parts' glob, kept for a look.
+DAMAGED = ".damaged"
 
 
 def check_target(root: Path) -> None:
@@ -148,7 +190,8 @@ class SweepStore:
 
     def lock(self) -> None:
         """Take DIR for this process (see the module docstring)."""
-        self.root.mkdir(parents=True, exist_ok=True)
+        with writing(self.lock_path):
+            self.root.mkdir(parents=True, exist_ok=True)
         handle = open(self.lock_path, "a+")  # noqa: SIM115 - held until `release`
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -160,11 +203,16 @@ class SweepStore:
             holder = handle.read().strip() or "?"
             handle.close()
             raise StoreError(f"{self.root} is in use by process {holder}") from None
-        handle.seek(0)
-        handle.truncate()
-        handle.write(str(os.getpid()))
-        handle.flush()
         self._lock = handle
+        try:
+            with writing(self.lock_path):  # the holder's pid, for a second run's message
+                handle.seek(0)
+                handle.truncate()
+                handle.write(str(os.getpid()))
+                handle.flush()
+        except WriteFailed:
+            self.release()
+            raise
 
     def release(self) -> None:
         if self._lock is not None:
@@ -173,7 +221,8 @@ class SweepStore:
             self._lock = None
 
     def create(self, manifest: dict[str, Any]) -> None:
-        self.parts_dir.mkdir(parents=True, exist_ok=True)
+        with writing(self.parts_dir):
+            self.parts_dir.mkdir(parents=True, exist_ok=True)
         if not self.manifest_path.exists():
             atomic_write_json(self.manifest_path, manifest)
 
@@ -193,6 +242,29 @@ class SweepStore:
         for path in self.part_files(pass_name):
             mask[pq.read_table(path, columns=["member"])["member"].to_numpy()] = True
         return mask
+
+    def set_aside(self, path: Path) -> Path:
+        """Rename the damaged part `path` out of the parts (`DAMAGED`): its members count
+        as not done, and are solved again."""
+        target = path.with_name(path.name + DAMAGED)
+        n = 0
+        while target.exists():
+            n += 1
+            target = path.with_name(f"{path.name}{DAMAGED}-{n}")
+        with writing(target):
+            os.replace(path, target)
+        return target
+
+    def unreadable_table(self) -> tuple[Path, str] | None:
+        """The first file of the finished table (`results.parquet`, or `results/`'s
+        parts) that cannot be read, and why (None: all can)."""
+        files = [self.results_path] if self.results_path.exists() else []
+        if self.dataset_dir.is_dir():
+            files += sorted(self.dataset_dir.glob("*.parquet"))
+        for path in files:
+            if reason := read_checked(path, footer=True)[1]:
+                return path, reason
+        return None
 
     def write_part(self, pass_name: str, columns: dict[str, np.ndarray]) -> Path:
         if pass_name not in self._counts:
