@@ -6,7 +6,9 @@ that cache; another process deserializes it (milliseconds) and gets the XLA exec
 from the persistent cache, without importing diffrax at all. The key covers everything the
 trace depends on: the function's name and its static arguments (the settings' structure,
 shapes, the sensitivity request), the JAX version and this package's source; numbers
-(t1, tolerances, gates) are inputs of the traced function, not part of the key.
+(t1, tolerances, gates) are inputs of the traced function, not part of the key. The file
+name carries the source version too (`source_tag`), so that `lugre-jax cache` can tell what
+the installed version uses; the directory is kept within a bound (`cache.py`).
 
 Processes that need the same solve at once (a sweep's workers, Dask workers sharing the
 cache directory) take turns on a file lock: the first traces, exports and compiles it,
@@ -60,6 +62,11 @@ def _source_digest() -> str:
     return digest.hexdigest()
 
 
+def source_tag() -> str:
+    """The source version in export names: `lugre-jax cache` tells the versions apart."""
+    return _source_digest()[:12]
+
+
 def _export_dir() -> Path | None:
     root = cache_dir()
     return None if root is None else root / "exported"
@@ -95,7 +102,8 @@ def export_path(name: str, key) -> Path | None:
     if directory is None:
         return None
     text = repr((name, _canonical(key), importlib.metadata.version("jax"), _source_digest()))
-    return directory / f"{name}-{hashlib.sha256(text.encode()).hexdigest()[:32]}.jaxexport"
+    key_digest = hashlib.sha256(text.encode()).hexdigest()[:32]
+    return directory / f"{name}-{source_tag()}-{key_digest}.jaxexport"
 
 
 @contextlib.contextmanager
@@ -213,7 +221,8 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
                     compiled = _compiled(traced, example, path.stem, fresh=True)
             if not hits:
                 _save_executable(executable, compiled, traced)
-            return compiled
+        _bound_cache()  # after the lock: its entry is one `cache.bound` may remove
+        return compiled
     except Exception:  # noqa: BLE001 - any export problem: fall back to tracing here
         if os.environ.get("LUGRE_JAX_DEBUG_EXPORT"):
             raise
@@ -264,6 +273,8 @@ def _load_saved(path: Path, executable: Path):
     the executable is not loadable here)."""
     if not (executable.exists() and path.exists()):
         return None
+    with contextlib.suppress(OSError):  # its last use, for the cache's LRU bound (cache.py)
+        os.utime(path)
     import jax
     from jax.experimental.serialize_executable import deserialize_and_load
 
@@ -274,6 +285,15 @@ def _load_saved(path: Path, executable: Path):
         return None
     origins.setdefault(path.name, "executable")
     return loaded
+
+
+def _bound_cache() -> None:
+    """Keep the cache directory within its bound, now that an entry was added (best
+    effort: a cache; `LUGRE_JAX_CACHE_MAX` was checked by the command that started)."""
+    from . import cache
+
+    with contextlib.suppress(Exception):
+        cache.bound()
 
 
 def _save_executable(path: Path, compiled, traced) -> None:
