@@ -141,6 +141,54 @@ def tornado(summary, path: str | Path, *, title: str) -> Path:
     return _save(fig, path)
 
 
+def spec_histogram(values, low, high, path: str | Path, *, metric: str, probability: dict,
+                   unit: str = "") -> Path:  # fmt: skip
+    """The members' distribution of `metric` with the spec limits drawn and the share
+    inside (with its interval) in the title."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    ax.hist(values, bins=min(80, max(10, int(np.sqrt(len(values))))), color="tab:blue",
+            alpha=0.75)  # fmt: skip
+    for bound, name in ((low, "low"), (high, "high")):
+        if bound is not None:
+            ax.axvline(bound, color="tab:red", lw=1.6, ls="--", label=f"spec {name} {bound:g}")
+    lo, hi = probability["interval"]
+    ax.set_title(f"P({metric} in spec) = {probability['probability']:.3f} "
+                 f"[{lo:.3f}, {hi:.3f}] over {probability['members']} members")  # fmt: skip
+    ax.set_xlabel(f"{metric} [{unit}]" if unit else metric)
+    ax.set_ylabel("members")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def convergence(conv: dict, path: str | Path) -> Path:
+    """Each estimate and its 95 % interval against the number of members."""
+    members = np.asarray(conv["members"], dtype=float)
+    panels = [(f"{m} {stat}", series) for m, stats in conv["metrics"].items()
+              for stat, series in stats.items()]  # fmt: skip
+    panels += [(f"P({m} in spec)", series) for m, series in conv["spec"].items()]
+    cols = min(3, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = _panels(rows, cols, (4.2 * cols, 2.8 * rows))
+    for ax, (name, series) in zip(axes.ravel(), panels, strict=False):
+        value = np.array([np.nan if e["value"] is None else e["value"] for e in series])
+        lo = np.array([np.nan if e["interval"][0] is None else e["interval"][0] for e in series])
+        hi = np.array([np.nan if e["interval"][1] is None else e["interval"][1] for e in series])
+        ax.fill_between(members, lo, hi, color="tab:blue", alpha=0.25, lw=0)
+        ax.plot(members, value, "o-", color="tab:blue", ms=3)
+        ax.set_xscale("log", base=2)
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("members")
+    return _finish(fig, axes, "estimates and their 95 % intervals as members are added",
+                   Path(path))  # fmt: skip
+
+
 def sobol_bars(frame, path: str | Path, *, title: str) -> Path:
     """First-order and total Sobol indices per parameter, with confidence intervals."""
     fig, ax = plt.subplots(figsize=(7, 4))

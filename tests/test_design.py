@@ -71,6 +71,30 @@ t1 = 1.0
     assert exact == pytest.approx(0.061, rel=1e-10)
 
 
+def test_target_beyond_the_adjusted_bounds_is_out_of_reach(tmp_path):
+    """The bounds of the adjusted parameter are honoured: a target that needs C beyond
+    them is reported as out of bounds, not met with a C outside them."""
+    path = tmp_path / "target.toml"
+    path.write_text("""
+[design]
+kind = "target"
+adjust = "C"
+target_v_plateau = 0.061
+starts = 1
+[base]
+C = 0.25e-6
+[bounds.C]
+low = 0.2e-6
+high = 0.3e-6
+[simulation]
+t1 = 1.0
+""")
+    result = run_design(load_design(path), tmp_path / "out")
+    assert result["status"] == "target_out_of_bounds"
+    # The C that would meet it (the exact steady state) does lie beyond the bound.
+    assert float(lj.steady_state(lj.Params(C=0.3e-6)).v) < 0.061
+
+
 @pytest.mark.parametrize(
     "edit, expected",
     [

@@ -91,25 +91,28 @@ def check_name(name: str) -> None:
         )
 
 
+# The sign each parameter must have: > 0 ("positive") or >= 0 ("non-negative"). Read by
+# the checks below and by distributions, which must not put probability beyond it.
+SIGNS: dict[str, str] = {
+    "m": "positive", "m0": "non-negative", "C": "positive", "E": "positive",
+    "sigma0": "positive", "sigma1": "non-negative", "sigma2": "non-negative",
+    "Fc": "positive", "vs": "positive", "n": "positive", "A2": "positive", "V0": "positive",
+    "g": "positive", "v_reg": "positive", "p_reg": "positive",
+}  # fmt: skip
+
+
+def _sign_rule(name: str):
+    if SIGNS[name] == "positive":
+        return (name, lambda p: getattr(p, name) > 0, "must be positive")
+    return (name, lambda p: getattr(p, name) >= 0, "must be non-negative")
+
+
 # (predicate on values, message). Written with numpy so a whole batch is checked at once;
 # the message names the first offending value.
 _RULES: tuple[tuple[str, Any, str], ...] = (
-    ("m", lambda p: p.m > 0, "must be positive"),
-    ("m0", lambda p: p.m0 >= 0, "must be non-negative"),
-    ("C", lambda p: p.C > 0, "must be positive"),
-    ("E", lambda p: p.E > 0, "must be positive"),
-    ("sigma0", lambda p: p.sigma0 > 0, "must be positive"),
-    ("sigma1", lambda p: p.sigma1 >= 0, "must be non-negative"),
-    ("sigma2", lambda p: p.sigma2 >= 0, "must be non-negative"),
-    ("Fc", lambda p: p.Fc > 0, "must be positive"),
+    *(_sign_rule(name) for name in ("m", "m0", "C", "E", "sigma0", "sigma1", "sigma2", "Fc")),
     ("Fc", lambda p: p.Fc <= p.Fs, "must not exceed Fs"),
-    ("vs", lambda p: p.vs > 0, "must be positive"),
-    ("n", lambda p: p.n > 0, "must be positive"),
-    ("A2", lambda p: p.A2 > 0, "must be positive"),
-    ("V0", lambda p: p.V0 > 0, "must be positive"),
-    ("g", lambda p: p.g > 0, "must be positive"),
-    ("v_reg", lambda p: p.v_reg > 0, "must be positive"),
-    ("p_reg", lambda p: p.p_reg > 0, "must be positive"),
+    *(_sign_rule(name) for name in ("vs", "n", "A2", "V0", "g", "v_reg", "p_reg")),
 )
 
 

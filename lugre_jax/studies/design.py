@@ -286,8 +286,9 @@ def target_design(config: DesignConfig) -> dict[str, Any]:
     runs = [jax.device_get(solve_one(jnp.asarray(u0))) for u0 in _starts(config, names)]
     u, adjusted, v_plateau, v_peak, ok, steps = (np.stack(x) for x in zip(*runs, strict=True))
     over = v_peak / v_plateau - 1
-    # Bisection stays in the bounds: a target out of reach shows as a plateau that misses.
-    inside = np.abs(v_plateau / target - 1) < 1e-4
+    # The adjusted parameter must meet the target inside its own bounds: the root find is
+    # unbounded (in log space), so a target that needs it beyond them is out of reach.
+    inside = (np.abs(v_plateau / target - 1) < 1e-4) & (adjusted >= low) & (adjusted <= high)
     over_ranked = np.where(inside & np.isfinite(over), over, np.inf)
     best = int(np.argmin(over_ranked))
     fitted = {

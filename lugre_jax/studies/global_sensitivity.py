@@ -11,25 +11,35 @@ import pandas as pd
 
 from ..solver.columns import derivative_name
 
+MIN_BLOCKS = 16  # Saltelli blocks below which no index is given: its interval is too wide
+
 
 def sobol_indices(table: pd.DataFrame, config, metric: str) -> dict:
     """First-order and total Sobol indices with 95 % confidence intervals, per parameter.
 
-    Needs every member: a failed member (NaN) would bias the estimators, so the indices
-    are reported as not computed, with the count of failed members.
+    Saltelli's design is N blocks of D + 2 members (SALib: A, AB_1 … AB_D, B); a member
+    without a value (a failed solve, the end of the stroke) spoils its block's estimate,
+    so those blocks are dropped and the indices are computed from the others, with the
+    count stated. They are then the indices over the region of inputs where members
+    finish; with fewer than `MIN_BLOCKS` complete blocks none is given.
     """
     from SALib.analyze import sobol as salib_sobol
 
     from ..sweep.sampling import salib_problem
 
     y = table.sort_values("member")[metric].to_numpy(dtype=float)
-    failed = int(np.isnan(y).sum())
-    if failed:
-        return {"metric": metric, "computed": False, "failed_members": failed}
-    result = salib_sobol.analyze(salib_problem(config), y, calc_second_order=False,
-                                 seed=config.seed)  # fmt: skip
+    blocks = y.reshape(config.n, len(config.params) + 2)
+    complete = np.isfinite(blocks).all(axis=1)
+    entry = {"metric": metric, "blocks": int(config.n), "dropped_blocks": int((~complete).sum()),
+             "failed_members": int((~np.isfinite(y)).sum())}  # fmt: skip
+    if complete.sum() < MIN_BLOCKS:
+        return {**entry, "computed": False,
+                "reason": f"{int(complete.sum())} of {config.n} Saltelli blocks have every "
+                          f"member's {metric} (at least {MIN_BLOCKS} are needed)"}  # fmt: skip
+    result = salib_sobol.analyze(salib_problem(config), blocks[complete].ravel(),
+                                 calc_second_order=False, seed=config.seed)  # fmt: skip
     return {
-        "metric": metric,
+        **entry,
         "computed": True,
         "params": list(config.varied),
         **{key: [float(v) for v in result[key]] for key in ("S1", "S1_conf", "ST", "ST_conf")},
@@ -40,8 +50,8 @@ def dgsm_bounds(table: pd.DataFrame, config, metric: str) -> dict:
     """Derivative-based global sensitivity: ν_i = E[(∂y/∂u_i)²] and the bound on ST_i.
 
     For an input uniform on [0, 1] (u_i), ST_i ≤ ν_i / (π²·Var(y)) (Sobol' & Kucherenko
-    2009). ∂y/∂u_i comes from the autodiff derivative columns: (high − low)·∂y/∂θ for a
-    linear parameter, θ·log(high/low)·∂y/∂θ for a log-scaled one.
+    2009). ∂y/∂u_i comes from the autodiff derivative columns through the inverse CDF of
+    the parameter's distribution.
     """
     ok = table[np.isfinite(table[metric])]
     variance = float(np.var(ok[metric].to_numpy()))
@@ -50,11 +60,9 @@ def dgsm_bounds(table: pd.DataFrame, config, metric: str) -> dict:
         column = derivative_name(metric, spec.name)
         if column not in ok:
             continue
-        d = ok[column].to_numpy()
-        if spec.scale == "log":
-            du = ok[spec.name].to_numpy() * np.log(spec.high / spec.low) * d
-        else:
-            du = (spec.high - spec.low) * d
+        # ∂y/∂u = ∂y/∂θ·dθ/du, θ = F⁻¹(u): (high − low) for a uniform parameter,
+        # θ·log(high/low) for a log-uniform one, 1/pdf(θ) for any distribution.
+        du = spec.marginal().dppf(ok[spec.name].to_numpy()) * ok[column].to_numpy()
         nu = float(np.mean(du**2))
         out["params"].append(spec.name)
         out["nu"].append(nu)

@@ -44,6 +44,66 @@ def _markdown_table(frame: pd.DataFrame) -> str:
     return "\n".join([head, rule, *body])
 
 
+def _interval_text(entry: dict) -> str:
+    lo, hi = entry["interval"]
+    if entry["value"] is None:
+        return "–"
+    if lo is None or hi is None:
+        return f"{entry['value']:.4g}"
+    return f"{entry['value']:.4g} [{lo:.4g}, {hi:.4g}]"
+
+
+def _missing_text(missing: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in missing.items()) or "none"
+
+
+def _uncertainty_sections(run: dict, table: pd.DataFrame, out: Path) -> list[str]:
+    """The summary's statistics with intervals, each spec's probability with its figure,
+    which input's spread matters, and the convergence with the number of members."""
+    if "summary" not in run:
+        return []
+    lines = ["## Statistics with 95 % intervals (every member with a value)", ""]
+    rows = []
+    for column, entry in run["summary"].items():
+        if column.startswith("d_") or entry["members"] == 0:
+            continue
+        rows.append({"metric": column, "members": entry["members"],
+                     "without value": _missing_text(entry["missing"]),
+                     **{stat: _interval_text(entry[stat])
+                        for stat in ("mean", "sd", "p05", "p50", "p95")}})  # fmt: skip
+    frame = pd.DataFrame(rows)
+    frame.to_csv(out / "statistics.csv", index=False)
+    lines += ["Intervals: the bootstrap for mean and sd, order statistics for quantiles "
+              "(docs/sweeps.md).", "", _markdown_table(frame), ""]  # fmt: skip
+    for metric, p in run.get("spec", {}).items():
+        png = plots.spec_histogram(table[metric], p["low"], p["high"], out / f"spec_{metric}.png",
+                                   metric=metric, probability=p)  # fmt: skip
+        bounds = " and ".join(f"{name} {v:g}" for name, v in (("≥", p["low"]), ("≤", p["high"]))
+                              if v is not None)  # fmt: skip
+        lo, hi = p["interval"]
+        lines += [f"## P({metric} in spec): {p['probability']:.3f} [{lo:.3f}, {hi:.3f}]", "",
+                  f"Spec: {metric} {bounds}. {p['inside']} of the {p['members']} members with "
+                  f"a value are inside (Clopper-Pearson 95 % interval); members without a "
+                  f"value: {_missing_text(p['missing'])}. Counting those as outside: "
+                  f"{p['probability_missing_as_outside']:.3f}.", "", f"![spec]({png.name})",
+                  ""]  # fmt: skip
+    for metric, rows in run.get("importance", {}).items():
+        frame = pd.DataFrame(rows)
+        frame.to_csv(out / f"importance_{metric}.csv", index=False)
+        lines += [f"## Which input's spread moves {metric}", "",
+                  "rank_correlation: Spearman's ρ of the input with the metric over the "
+                  "members (with correlated inputs it shows association, not cause); "
+                  "swing_1sd: the metric's change for one sd of the input, from the autodiff "
+                  "derivative (median over members), in the metric's unit.", "",
+                  _markdown_table(frame), ""]  # fmt: skip
+    conv = run.get("convergence")
+    if conv and len(conv["members"]) > 1:
+        png = plots.convergence(conv, out / "convergence.png")
+        lines += ["## Convergence with the number of members", "", f"![convergence]({png.name})",
+                  ""]  # fmt: skip
+    return lines
+
+
 def write_report(sweep_dir: str | Path) -> Path:
     """Write DIR/report/report.md with its PNGs and CSV tables; return the Markdown path."""
     root = Path(sweep_dir)
@@ -57,10 +117,11 @@ def write_report(sweep_dir: str | Path) -> Path:
         raise FileNotFoundError(f"{results} not found: is {root} a finished sweep?")
     sens = run["config"].get("sensitivity")
     # Only the columns shown: a dataset too large for memory has few of them.
-    wanted = ["status", *SUMMARY_METRICS]
+    spec = run["config"].get("spec") or {}
+    wanted = ["status", *SUMMARY_METRICS, *(m for m in spec if m not in SUMMARY_METRICS)]
     if sens:
         wanted += [elasticity_name(m, p) for m in sens["metrics"] for p in sens["wrt"]]
-    table = pd.read_parquet(results, columns=wanted)
+    table = pd.read_parquet(results, columns=list(dict.fromkeys(wanted)))
     out = root / "report"
     out.mkdir(exist_ok=True)
     lines = [
@@ -75,6 +136,7 @@ def write_report(sweep_dir: str | Path) -> Path:
     describe = describe.rename(columns={"index": "metric"})
     describe.to_csv(out / "metrics_summary.csv", index=False)
     lines += ["## Metrics (ok members)", "", _markdown_table(describe), ""]
+    lines += _uncertainty_sections(run, table, out)
 
     if sens:
         for metric in sens["metrics"]:
@@ -99,12 +161,8 @@ def write_report(sweep_dir: str | Path) -> Path:
         for entry, dgsm in zip(analysis["sobol"], analysis["dgsm"], strict=True):
             metric = entry["metric"]
             if not entry["computed"]:
-                lines += [
-                    f"## Sobol indices of {metric}",
-                    "",
-                    f"Not computed: {entry['failed_members']} failed members.",
-                    "",
-                ]
+                reason = entry.get("reason", f"{entry['failed_members']} failed members")
+                lines += [f"## Sobol indices of {metric}", "", f"Not computed: {reason}.", ""]
                 continue
             frame = (
                 pd.DataFrame(
@@ -121,9 +179,15 @@ def write_report(sweep_dir: str | Path) -> Path:
                 out / f"sobol_{metric}.png",
                 title=f"Sobol indices of {metric} (95 % intervals)",
             )
+            dropped = entry.get("dropped_blocks", 0)
+            note = ([f"{dropped} of {entry['blocks']} Saltelli blocks were dropped (a member "
+                     f"of each has no {metric}: {entry['failed_members']} members): the "
+                     "indices are those of the inputs where members finish.", ""]
+                    if dropped else [])  # fmt: skip
             lines += [
                 f"## Sobol indices of {metric}",
                 "",
+                *note,
                 f"![sobol]({png.name})",
                 "",
                 _markdown_table(frame),

@@ -15,18 +15,25 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from ..model.names import ALL_NAMES, DEFAULTS, FRICTION_MODELS, physical_problems, suggest
+from ..model.names import ALL_NAMES, DEFAULTS, FRICTION_MODELS, SIGNS, physical_problems, suggest
 from ..solver.columns import NOT_DIFFERENTIABLE, metric_names
 from ..solver.settings import SOLVER_NAMES, SolverSettings
+from ..uq import distributions as dists
+from ..uq.copula import CorrelationError, validate_pairs
 
 METHODS = ("grid", "random", "lhs", "sobol", "table")
 SCALES = ("linear", "log")
 ORDERS = ("cost", "none")
 BATCHING = ("slots", "chunks")
 
-_TABLES = ("sweep", "base", "params", "simulation", "execution", "sensitivity")
+_TABLES = ("sweep", "base", "params", "simulation", "execution", "sensitivity", "correlation",
+           "spec")
 _SWEEP_KEYS = ("method", "n", "seed", "file")
-_PARAM_KEYS = ("low", "high", "scale", "values", "count")
+_PARAM_KEYS = ("dist", "low", "high", "scale", "values", "count", "mean", "sd", "median",
+               "sigma", "mode")  # fmt: skip
+# Methods that draw points in the unit cube (mapped through each parameter's inverse CDF)
+# and can be extended by `--extend` (`sweep/extend.py`).
+DRAWN = ("random", "lhs", "sobol")
 _SIMULATION_KEYS = (
     "t1", "rtol", "atol", "solver", "max_steps", "gates", "n_save", "dt_max", "stop_fraction",
     "friction",
@@ -50,7 +57,8 @@ class ConfigError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class ParamSpec:
-    """How one parameter varies: a range (low, high, scale) or explicit grid values."""
+    """How one parameter varies: a range (low, high, scale), explicit grid values, or a
+    distribution `dist` (None: uniform on the range) with its keys (docs/sweeps.md)."""
 
     name: str
     low: float | None = None
@@ -58,6 +66,26 @@ class ParamSpec:
     scale: str = "linear"
     values: tuple[float, ...] | None = None
     count: int | None = None
+    dist: str | None = None
+    mean: float | None = None
+    sd: float | None = None
+    median: float | None = None
+    sigma: float | None = None
+    mode: float | None = None
+
+    def marginal(self) -> dists.Marginal:
+        """The parameter's distribution (a range is uniform, or log-uniform)."""
+        dist = self.dist or "uniform"
+        return dists.make(dist, {k: getattr(self, k) for k in dists.KEYS[dist]}, self.scale)
+
+
+@dataclasses.dataclass(frozen=True)
+class Limit:
+    """A spec on a metric: `low <= metric <= high` (either bound may be absent)."""
+
+    metric: str
+    low: float | None = None
+    high: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +138,15 @@ class SweepConfig:
     table_file: str | None = None
     table_sha256: str | None = None
     sensitivity: Sensitivity | None = None
+    correlation: tuple[tuple[str, str, float], ...] = ()
+    spec: tuple[Limit, ...] = ()
+    # Members added by `--extend`, in turn (the last `sum(extensions)` of `n`): a Latin
+    # hypercube is not the start of a longer one, so each extension is a design of its own.
+    extensions: tuple[int, ...] = ()
+
+    def copula(self):
+        """The Gaussian copula of `[correlation]`, or None for independent inputs."""
+        return validate_pairs(self.correlation, self.varied) if self.correlation else None
 
     @property
     def varied(self) -> tuple[str, ...]:
@@ -126,9 +163,17 @@ class SweepConfig:
         return {**DEFAULTS, **self.base}
 
     def resolved(self) -> dict[str, Any]:
-        """Everything that determines the results, as plain JSON-able data."""
+        """Everything that determines the results, as plain JSON-able data (keys of the
+        newer tables only where they are used: the hash of an older config stays)."""
         sim = dataclasses.asdict(self.simulation)
         sim["gates"] = [list(g) for g in self.simulation.gates]
+        extra: dict[str, Any] = {}
+        if self.correlation:
+            extra["correlation"] = [list(pair) for pair in self.correlation]
+        if self.spec:
+            extra["spec"] = {s.metric: {"low": s.low, "high": s.high} for s in self.spec}
+        if self.extensions:
+            extra["extensions"] = list(self.extensions)
         return {
             "sweep": {"method": self.method, "n": self.n, "seed": self.seed,
                       "file": self.table_file, "file_sha256": self.table_sha256},
@@ -140,17 +185,23 @@ class SweepConfig:
             "sensitivity": None if self.sensitivity is None else {
                 "metrics": list(self.sensitivity.metrics), "wrt": list(self.sensitivity.wrt),
                 "global": self.sensitivity.global_method},
+            **extra,
         }  # fmt: skip
 
     def sha256(self) -> str:
         """Hash of what determines the values of the results (not how they are run).
 
         `workers` and `segment` are left out: they change where and in which calls members
-        run, not their values.
+        run, not their values; so is `[spec]`, which changes only the summary. Extensions
+        count only for a Latin hypercube: an extended Sobol or random sweep has the same
+        members as a new one of as many (the start of the same sequence).
         """
         resolved = self.resolved()
         for key in ("workers", "segment"):
             resolved["execution"].pop(key)
+        resolved.pop("spec", None)
+        if self.method != "lhs":
+            resolved.pop("extensions", None)
         text = json.dumps(resolved, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
@@ -188,13 +239,15 @@ def _param_spec(path, name: str, table: Any, method: str) -> ParamSpec:
     if name not in ALL_NAMES:
         raise ConfigError(path, key, f"unknown parameter{suggest(name)}")
     if not isinstance(table, dict):
-        raise ConfigError(path, key, "must be a table with low/high (or values)")
+        raise ConfigError(path, key, "must be a table with low/high (or values, or dist)")
     check_keys(path, f"{key}.", table, _PARAM_KEYS)
     scale = table.get("scale", "linear")
     if scale not in SCALES:
         raise ConfigError(
             path, f"{key}.scale", f"must be one of {', '.join(SCALES)}, got {scale!r}"
         )
+    if table.get("dist", "uniform") != "uniform":
+        return _distribution_spec(path, name, table, method)
     if "values" in table:
         values = table["values"]
         if method != "grid":
@@ -203,6 +256,8 @@ def _param_spec(path, name: str, table: Any, method: str) -> ParamSpec:
             raise ConfigError(path, f"{key}.values", "must be a non-empty list of numbers")
         nums = tuple(number(path, f"{key}.values", v) for v in values)
         return ParamSpec(name=name, values=nums, scale=scale)
+    _only_keys(path, key, table, "the range of a uniform parameter",
+               ("low", "high", "scale", "count"))  # fmt: skip
     for bound in ("low", "high"):
         if bound not in table:
             raise ConfigError(path, f"{key}.{bound}", "is missing")
@@ -222,6 +277,46 @@ def _param_spec(path, name: str, table: Any, method: str) -> ParamSpec:
     elif "count" in table:
         raise ConfigError(path, f"{key}.count", "count is for method = 'grid'")
     return ParamSpec(name=name, low=low, high=high, scale=scale, count=count)
+
+
+def _only_keys(path, key: str, table: dict, what: str, allowed: tuple[str, ...]) -> None:
+    for extra in table:
+        if extra not in allowed and extra != "dist":
+            raise ConfigError(path, f"{key}.{extra}", f"is not a key of {what} (its keys: "
+                              f"{', '.join(allowed)})")  # fmt: skip
+
+
+def _distribution_spec(path, name: str, table: dict, method: str) -> ParamSpec:
+    """`[params.NAME]` with `dist`: its keys checked, and refused where it puts more than
+    `NONPHYSICAL_TOLERANCE` of its probability on non-physical values."""
+    key = f"params.{name}"
+    dist = choice(path, f"{key}.dist", table["dist"], dists.NAMES)
+    if method not in DRAWN:
+        raise ConfigError(path, f"{key}.dist", f"distributions are for the methods that draw "
+                          f"points ({', '.join(DRAWN)}), not method = '{method}'")  # fmt: skip
+    needed = dists.KEYS[dist]
+    _only_keys(path, key, table, f"dist = '{dist}'", needed + dists.OPTIONAL_KEYS.get(dist, ()))
+    for k in needed:
+        if k not in table:
+            raise ConfigError(path, f"{key}.{k}", f"is missing (dist = '{dist}' takes "
+                              f"{', '.join(needed)})")  # fmt: skip
+    values = {k: number(path, f"{key}.{k}", table[k]) for k in needed}
+    scale = table.get("scale", "linear")
+    spec = ParamSpec(name=name, scale=scale, dist=None if dist == "uniform" else dist,
+                     **values)  # fmt: skip
+    try:
+        marginal = spec.marginal()
+    except dists.DistributionError as exc:
+        raise ConfigError(path, f"{key}.{exc.key}" if exc.key else key, str(exc)) from None
+    sign = SIGNS.get(name)
+    mass = 0.0 if sign is None else dists.mass_below(marginal, 0.0)
+    if mass > dists.NONPHYSICAL_TOLERANCE:
+        hint = "" if dist == "lognormal" else (
+            "; use dist = 'truncnormal' with low = 0 or above, or dist = 'lognormal'")
+        raise ConfigError(path, key, f"puts a probability of {mass:.3g} on {name} "
+                          f"{'≤' if sign == 'positive' else '<'} 0, but {name} must be "
+                          f"{sign}{hint}")  # fmt: skip
+    return spec
 
 
 def parse_simulation(path, table: dict) -> SolverSettings:
@@ -285,6 +380,13 @@ def _execution(path, table: dict) -> Execution:
                 raise ConfigError(path, f"execution.{key}", message)
     if "order" in table:
         kw["order"] = choice(path, "execution.order", table["order"], ORDERS)
+    # Each batching reads its own size: the other's would be silently ignored.
+    unused = {"slots": "chunk_size", "chunks": "width"}[kw.get("batching", "slots")]
+    if unused in table:
+        used = "width" if unused == "chunk_size" else "chunk_size"
+        raise ConfigError(path, f"execution.{unused}", f"is not used with batching = "
+                          f"'{kw.get('batching', 'slots')}', which runs {used} members at "
+                          "once")  # fmt: skip
     return Execution(**kw)
 
 
@@ -314,6 +416,53 @@ def _sensitivity(path, table: dict, settings: SolverSettings, method: str, varie
         if method != "sobol":
             raise ConfigError(path, "sensitivity.global", "global = 'sobol' needs method = 'sobol'")
     return Sensitivity(tuple(metrics), tuple(dict.fromkeys(wrt)), global_method)
+
+
+def _correlation(path, table: Any, method: str, varied: tuple[str, ...]):
+    """`[correlation] pairs = [[name, name, ρ], ...]`: Spearman correlations of varied
+    parameters (a Gaussian copula, `uq/copula.py`)."""
+    if table is None:
+        return ()
+    check_keys(path, "correlation.", table, ("pairs",))
+    if method not in DRAWN:
+        raise ConfigError(path, "correlation", f"correlated inputs are for the methods that "
+                          f"draw points ({', '.join(DRAWN)}), not method = '{method}'")  # fmt: skip
+    pairs = table.get("pairs")
+    shape_ok = isinstance(pairs, list) and pairs and all(
+        isinstance(p, list) and len(p) == 3 and isinstance(p[0], str) and isinstance(p[1], str)
+        for p in pairs)  # fmt: skip
+    if not shape_ok:
+        raise ConfigError(path, "correlation.pairs", "must be a non-empty list of "
+                          "[name, name, rho] triples, e.g. [[\"m\", \"E\", 0.6]]")  # fmt: skip
+    triples = [(a, b, number(path, "correlation.pairs", rho)) for a, b, rho in pairs]
+    try:
+        validate_pairs(triples, varied)
+    except CorrelationError as exc:
+        raise ConfigError(path, "correlation.pairs", str(exc)) from None
+    return tuple(triples)
+
+
+def _spec(path, table: Any, settings: SolverSettings) -> tuple[Limit, ...]:
+    """`[spec.METRIC] low = …, high = …`: limits whose probability the summary reports."""
+    if table is None:
+        return ()
+    allowed = metric_names(settings)
+    limits = []
+    for metric, bounds in table.items():
+        key = f"spec.{metric}"
+        choice(path, key, metric, tuple(m for m in allowed if m != "settled"))
+        if not isinstance(bounds, dict):
+            raise ConfigError(path, key, "must be a table with low and/or high")
+        check_keys(path, f"{key}.", bounds, ("low", "high"))
+        if not bounds:
+            raise ConfigError(path, key, "needs low, high or both")
+        low = number(path, f"{key}.low", bounds["low"]) if "low" in bounds else None
+        high = number(path, f"{key}.high", bounds["high"]) if "high" in bounds else None
+        if low is not None and high is not None and not low < high:
+            raise ConfigError(path, key, f"low must be below high, got low = {low:g}, "
+                              f"high = {high:g}")  # fmt: skip
+        limits.append(Limit(metric, low, high))
+    return tuple(limits)
 
 
 def _strings(path, key: str, value: Any, what: str) -> list[str]:
@@ -396,6 +545,9 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
             raise ConfigError(path, "sweep.n", f"grid has {n} members (product of counts), "
                               f"got n = {sweep['n']}")  # fmt: skip
     elif method == "table":
+        if "n" in sweep:
+            raise ConfigError(path, "sweep.n", "a table sweep has one member per row of its "
+                              "file: leave out n (or shorten the file)")  # fmt: skip
         n = 0  # known once the file is read (sampling.members)
     else:
         if "n" not in sweep:
@@ -405,13 +557,19 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
             raise ConfigError(path, "sweep.n", f"must be at least 1, got {n}")
 
     simulation = parse_simulation(path, raw.get("simulation", {}))
+    varied = tuple(s.name for s in specs)
+    correlation = _correlation(path, raw.get("correlation"), method, varied)
     sensitivity = None
     if "sensitivity" in raw:
-        varied = tuple(s.name for s in specs)
         sensitivity = _sensitivity(path, raw["sensitivity"], simulation, method, varied, table_file)
         if sensitivity.global_method == "sobol" and n & (n - 1):
             raise ConfigError(path, "sweep.n", f"global = 'sobol' needs n = a power of 2 "
                               f"(the base sample count N), got {n}")  # fmt: skip
+        if sensitivity.global_method == "sobol" and correlation:
+            raise ConfigError(path, "sensitivity.global", "Sobol indices assume independent "
+                              "inputs, and [correlation] makes them dependent: leave out global "
+                              "(the report's rank correlations, swings and elasticities stay "
+                              "meaningful) or the correlations")  # fmt: skip
     return SweepConfig(
         path=str(path),
         method=method,
@@ -424,4 +582,6 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
         table_file=table_file,
         table_sha256=table_sha,
         sensitivity=sensitivity,
+        correlation=correlation,
+        spec=_spec(path, raw.get("spec"), simulation),
     )

@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 
 from ..solver.status import Status
+from . import extend as extend_mod
 from . import queue as queue_mod
-from . import sampling
+from . import sampling, uncertainty
 from .assemble import assemble, set_aside_damaged
 from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
 from .executors import IN_FLIGHT, Executor, InProcess
@@ -113,6 +114,7 @@ def _preload(plots: bool) -> None:
     def run() -> None:
         import pandas  # noqa: F401
         import pyarrow.parquet  # noqa: F401
+        import scipy.special  # noqa: F401 - the summary's intervals
 
         if plots:
             from .. import plots as plots_mod  # noqa: F401
@@ -173,11 +175,14 @@ def run_sweep(
     executor: Executor | None = None,
     progress: bool = True,
     plots: bool = True,
+    extend: int = 0,
 ) -> SweepResult:
     """Run every member of `config` into `out_dir` (see `store.py` for the layout).
 
     `resume`: continue the sweep of this config that `out_dir` holds; `replace`: remove
-    the sweep `out_dir` holds (with `resume`: only one of another config) and start over.
+    the sweep `out_dir` holds (with `resume`: only one of another config) and start over;
+    `extend`: add this many members to the finished sweep of `config` that `out_dir`
+    holds (`extend.py`), solving only those. A resume of an extended sweep continues it.
 
     Raises `ConfigError` (bad or non-physical members), `SizeError` (too large for this
     machine) and `StoreError` (DIR unusable or in use) before writing anything;
@@ -186,11 +191,21 @@ def run_sweep(
     """
     started = dt.datetime.now(dt.UTC)
     t0 = time.perf_counter()
+    store = SweepStore(out_dir)
+    before = None  # with `extend`: the config of the finished sweep DIR holds
+    if extend:
+        before = extend_mod.held(config, store)
+        config = extend_mod.grown(config, store, extend)
+        resume = True
+    elif resume:
+        config = extend_mod.held(config, store)
     members = sampling.count(config)
     sizing = check_size(config, members, out_dir)
     sha = config.sha256()
-    store = SweepStore(out_dir)
-    discard = store.check(sha, members, resume=resume, replace=replace)
+    if before is None:
+        discard = store.check(sha, members, resume=resume, replace=replace)
+    else:
+        discard = store.check(before.sha256(), sampling.count(before), resume=True)
     own_executor = executor is None
     spec = session_spec(config)
     # Started now: the workers import JAX and load the compiled solve while this process
@@ -203,6 +218,8 @@ def run_sweep(
         if discard:
             store.discard()
             resume = False
+        if before is not None:
+            extend_mod.record(store, before, config)
     except BaseException:
         if own_executor:
             executor.terminate()
@@ -267,6 +284,7 @@ def run_sweep(
             "results": str(where),
             "retried_members": retried,
             "resumed": resume,
+            "extended_by": extend,
             "solved_this_run": int(solved),
             "started": started.isoformat(),
             "members_per_second": solved / solve_seconds if solve_seconds and solved else None,
@@ -300,9 +318,16 @@ def run_sweep(
                                        log_names=_log_names(config),
                                        sensitivity=config.sensitivity)  # fmt: skip
             plot_seconds = time.perf_counter() - plot_started
+        summary_started = time.perf_counter()
+        if table is not None:
+            run.update(uncertainty.summarize(table, config, extend_mod.stages(store)))
+        elif config.spec:
+            notes.append("no summary and no spec probabilities were computed: the table is "
+                         "a partitioned dataset")  # fmt: skip
+        summary_seconds = time.perf_counter() - summary_started
         run["seconds"] = {
             "setup": setup_seconds, "solve": solve_seconds, "assemble": assemble_seconds,
-            "plots": plot_seconds, "total": time.perf_counter() - t0,
+            "plots": plot_seconds, "summary": summary_seconds, "total": time.perf_counter() - t0,
         }  # fmt: skip
         run["wall_seconds"] = run["seconds"]["total"]
         run["solve_seconds"] = solve_seconds
@@ -326,4 +351,5 @@ def _segment_sizes(executor, spec: SessionSpec) -> dict[str, int]:
 
 
 def _log_names(config: SweepConfig) -> tuple[str, ...]:
-    return tuple(spec.name for spec in config.params if spec.scale == "log")
+    return tuple(spec.name for spec in config.params
+                 if spec.scale == "log" or spec.dist == "lognormal")  # fmt: skip

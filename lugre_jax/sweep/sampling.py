@@ -33,6 +33,10 @@ SOBOL_CACHE_POINTS = 2**18  # the longest Sobol design kept (8 MB for d = 4)
 
 
 def _from_unit(spec: ParamSpec, u: np.ndarray) -> np.ndarray:
+    """Points of [0, 1) → the parameter's values: through its inverse CDF (a range: the
+    arithmetic below, kept as it was so that older sweeps keep their members bit for bit)."""
+    if spec.dist is not None:
+        return spec.marginal().ppf(u)
     if spec.scale == "log":
         low, high = np.log(spec.low), np.log(spec.high)
         return np.exp(low + u * (high - low))
@@ -95,12 +99,24 @@ def unit_samples(method: str, n: int, d: int, seed: int) -> np.ndarray:
     return np.concatenate([np.zeros((0, d)), *unit_blocks(method, n, d, seed, BLOCK)])
 
 
-def unit_blocks(method: str, n: int, d: int, seed: int, block: int) -> Iterator[np.ndarray]:
-    """The points of `unit_samples`, `block` at a time (an lhs design: all at once)."""
+def unit_blocks(method: str, n: int, d: int, seed: int, block: int,
+                extensions: tuple[int, ...] = ()) -> Iterator[np.ndarray]:  # fmt: skip
+    """The points of `unit_samples`, `block` at a time (an lhs design: all at once).
+
+    `extensions`: the sizes added to a Latin hypercube by `--extend`, each a design of its
+    own (seeded from `seed` and its turn), after the `n - sum(extensions)` first points:
+    a Latin hypercube of n points is not the start of one of more points, and redrawing a
+    larger one would change the members already solved. Each part stays stratified; the
+    union is an unstratified but unbiased sample. Sobol and random points need nothing
+    of the kind: an extended sequence starts with the points it had.
+    """
     if method == "lhs":
         from scipy.stats import qmc
 
-        yield qmc.LatinHypercube(d=d, seed=seed).random(n)
+        sizes = (n - sum(extensions), *extensions)
+        for turn, size in enumerate(sizes):
+            turn_seed = seed if turn == 0 else np.random.default_rng([seed, turn])
+            yield qmc.LatinHypercube(d=d, seed=turn_seed).random(size)
         return
     if method == "random":
         rng = np.random.default_rng(seed)
@@ -209,10 +225,14 @@ def _value_blocks(config: SweepConfig, block: int) -> Iterator[dict[str, np.ndar
     if config.sensitivity is not None and config.sensitivity.global_method == "sobol":
         units = [saltelli_unit_samples(config)]
     else:
-        units = unit_blocks(config.method, config.n, len(specs), config.seed, block)
+        units = unit_blocks(config.method, config.n, len(specs), config.seed, block,
+                            config.extensions)  # fmt: skip
+    copula = config.copula()
     for u in units:
         for start in range(0, len(u), block):
             part = u[start : start + block]
+            if copula is not None:  # pointwise: a member's point depends on its own only
+                part = copula.apply(part)
             yield {spec.name: _from_unit(spec, part[:, j]) for j, spec in enumerate(specs)}
 
 
