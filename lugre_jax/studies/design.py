@@ -39,7 +39,10 @@ from ..sweep.config import (
     read_toml,
 )
 
-KINDS = ("calibrate", "target")
+KINDS = ("calibrate", "target", "robust", "bayes")
+# Kinds with a module of their own: `load(path, raw) -> config` (whose `kind` names it) and
+# `run(config, out_dir) -> result` (with "kind", "fitted", "status", "iterations").
+_KIND_MODULES = {"robust": "robust", "bayes": "bayes"}
 UNREACHED_GATE_RESIDUAL = 100.0  # s
 _DESIGN_KEYS = ("kind", "fit", "starts", "seed", "max_steps", "adjust", "target_v_plateau")
 
@@ -64,10 +67,14 @@ def load_design(path: str | Path) -> DesignConfig:
     """Read and validate a design config (TOML); `ConfigError` names the file and key."""
     path = Path(path)
     raw = read_toml(path)
-    check_keys(path, "", raw, ("design", "bounds", "base", "simulation", "data"))
     design = raw.get("design", {})
-    check_keys(path, "design.", design, _DESIGN_KEYS)
+    if not isinstance(design, dict):
+        raise ConfigError(path, "design", "must be a table")
     kind = choice(path, "design.kind", design.get("kind"), KINDS)
+    if kind in _KIND_MODULES:
+        return _kind_module(kind).load(path, raw)
+    check_keys(path, "", raw, ("design", "bounds", "base", "simulation", "data"))
+    check_keys(path, "design.", design, _DESIGN_KEYS)
     base = parse_base(path, raw)
     start = Params.from_mapping(base)
 
@@ -327,8 +334,16 @@ def _status(converged: bool, reached: bool, fitted, bounds, names) -> str:
     return "ok_at_bound" if on_bound else "not_converged"
 
 
-def run_design(config: DesignConfig, out_dir: str | Path) -> dict[str, Any]:
+def _kind_module(kind: str):
+    import importlib
+
+    return importlib.import_module(f"{__package__}.{_KIND_MODULES[kind]}")
+
+
+def run_design(config, out_dir: str | Path) -> dict[str, Any]:
     """Run a design study; write DIR/design.json and plots; return the summary."""
+    if config.kind in _KIND_MODULES:
+        return _kind_module(config.kind).run(config, out_dir)
     out = Path(out_dir)
     result = calibrate(config) if config.kind == "calibrate" else target_design(config)
     result["config_path"] = config.path
