@@ -244,8 +244,9 @@ def _sweep_setup(args, local):
         sampling.check(config)
         SweepStore(args.out).check(config.sha256(), sampling.count(config), resume=args.resume,
                                    replace=args.replace)  # fmt: skip
-        executor = make_executor(0, scheduler=args.scheduler, spec=session_spec(config),
-                                 local=local)  # fmt: skip
+        with _tls(args):
+            executor = make_executor(0, scheduler=args.scheduler, spec=session_spec(config),
+                                     local=local)  # fmt: skip
         for worker, problems in executor.problems.items():
             for problem in problems:
                 print(f"lugre-jax: warning: Dask worker {worker}: {problem} (start workers "
@@ -255,6 +256,25 @@ def _sweep_setup(args, local):
 
         configure()  # this process solves: float64, the compilation cache
     return config, executor
+
+
+def _tls(args):
+    """The Dask config of `--tls-*` (`dask_local.tls_config`), for the client made within;
+    a no-op without them."""
+    import contextlib
+
+    from .sweep.dask_local import tls_config
+
+    settings = tls_config(args.tls_ca_file, args.tls_cert, args.tls_key)
+    if not settings:
+        return contextlib.nullcontext()
+    if not args.scheduler.strip().startswith("tls://"):
+        raise UsageError("--tls-ca-file, --tls-cert and --tls-key need a tls://HOST:PORT "
+                         "scheduler")  # fmt: skip
+    import dask
+    import distributed  # noqa: F401 - its config first, else leaving `set` would drop it
+
+    return dask.config.set(settings)
 
 
 def _report_sweep(result, args) -> None:
@@ -314,11 +334,29 @@ def cmd_worker(args) -> int:
     of its own (`dask_preload`). This process becomes it (exec), so signals sent to it
     reach the worker."""
     from .runtime import PIN_VARIABLE, worker_environment
+    from .sweep.dask_local import TLS_FLAGS, interface_toward
 
-    extra = args.dask[1:] if args.dask[:1] == ["--"] else args.dask
+    # ADDRESS takes everything after it (argparse's REMAINDER, which drops a `--` right
+    # after it): this command's own options among them are its own, the rest and all
+    # after a `--` are `dask worker`'s.
+    own, extra = args.dask, []
+    if "--" in own:
+        own, extra = own[: own.index("--")], own[own.index("--") + 1 :]
+    if own:
+        _, unknown = _worker_flags(_Parser(prog="lugre-jax worker")).parse_known_args(
+            own, namespace=args)  # fmt: skip
+        extra = [*unknown, *extra]
+    tls = [arg for name, flag in TLS_FLAGS.items()
+           if (path := getattr(args, f"tls_{name}")) for arg in (flag, path)]  # fmt: skip
+    # Listen on the interface that reaches the scheduler, not on every interface (Dask's
+    # default), unless told where.
+    told = any(arg.split("=")[0] in ("--host", "--listen-address", "--interface")
+               for arg in extra)  # fmt: skip
+    host = None if told else interface_toward(args.scheduler)
     command = [sys.executable, "-m", "distributed.cli.dask_worker", args.scheduler,
                "--nthreads", "1", "--nworkers", str(args.nworkers),
-               "--preload", "lugre_jax.sweep.dask_preload", *extra]  # fmt: skip
+               "--preload", "lugre_jax.sweep.dask_preload", *tls,
+               *(["--host", host] if host else []), *extra]  # fmt: skip
     pin = {PIN_VARIABLE: "0"} if args.no_pin else {}
     os.execve(sys.executable, command, {**os.environ, **worker_environment(), **pin})
 
@@ -354,6 +392,26 @@ _FRICTIONS = ("lugre", "coulomb", "stribeck", "dahl")  # names.FRICTION_MODELS
 
 
 _BENCH_SECTIONS = ("endtoend", "startup", "solvers")  # bench.SECTIONS, without importing it
+
+
+def _tls_flags(parser, whose: str) -> None:
+    """Dask's TLS options, named as `dask scheduler` and `dask worker` name them."""
+    parser.add_argument("--tls-ca-file", metavar="CA.pem",
+                        help="a tls:// cluster's CA certificate (Dask's distributed.comm.tls)")
+    parser.add_argument("--tls-cert", metavar="CERT.pem", help=f"{whose} certificate")
+    parser.add_argument("--tls-key", metavar="KEY.pem", help=f"{whose} private key")
+
+
+def _worker_flags(parser) -> argparse.ArgumentParser:
+    """`lugre-jax worker`'s own options, also where given after ADDRESS (`cmd_worker`)."""
+    parser.add_argument("--nworkers", type=_count, default=1, metavar="N",
+                        help="worker processes on this machine (one per core, say)")
+    parser.add_argument("--no-pin", action="store_true",
+                        help="leave each worker free to run on any core (default: each "
+                        "pinned to a core no other lugre-jax worker here holds, while one "
+                        "is free)")  # fmt: skip
+    _tls_flags(parser, "the workers'")
+    return parser
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -395,8 +453,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--chunk-size", type=_count, metavar="K",
                     help="members per chunk with [execution] batching = 'chunks'")
     sw.add_argument("--scheduler", metavar="ADDRESS",
-                    help="solve on a Dask cluster: tcp://HOST:8786, or local:N for N local "
-                    "worker processes")  # fmt: skip
+                    help="solve on a Dask cluster: tcp://HOST:8786 or tls://HOST:8786, or "
+                    "local:N for N local worker processes")  # fmt: skip
+    _tls_flags(sw, "this client's")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--no-plots", action="store_true", help="no DIR/plots/")
     sw.set_defaults(func=cmd_sweep)
@@ -447,12 +506,9 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Start `dask worker` processes set up for lugre-jax "
                         "sweeps: one thread each, one XLA thread, equinox's checks as NaN "
                         "(docs/performance.md).")  # fmt: skip
-    wk.add_argument("scheduler", metavar="ADDRESS", help="the scheduler, tcp://HOST:8786")
-    wk.add_argument("--nworkers", type=_count, default=1, metavar="N",
-                    help="worker processes on this machine (one per core, say)")
-    wk.add_argument("--no-pin", action="store_true",
-                    help="leave each worker free to run on any core (default: each pinned "
-                    "to a core no other lugre-jax worker here holds, while one is free)")
+    wk.add_argument("scheduler", metavar="ADDRESS",
+                    help="the scheduler, tcp://HOST:8786 or tls://HOST:8786")
+    _worker_flags(wk)
     wk.add_argument("dask", nargs=argparse.REMAINDER, metavar="...",
                     help="further `dask worker` options, after --")
     wk.set_defaults(func=cmd_worker)

@@ -4,6 +4,7 @@ import contextlib
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -14,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from distributed import Client
+from distributed import Client, Security
 
 from lugre_jax.runtime import SOLVER_XLA_FLAGS
 from lugre_jax.sweep import load_config, run_sweep
@@ -93,9 +94,13 @@ class Processes:
         self.started.append(proc)
         return proc
 
-    def scheduler(self, name: str = "scheduler", env=None) -> str:
+    def scheduler(self, name: str = "scheduler", env=None, tls=None) -> str:
+        """`tls`: (CA, certificate, key): a scheduler that takes TLS only."""
         file = self.root / f"{name}.json"
         args = ["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard"]
+        if tls is not None:
+            args += ["--protocol", "tls", *(str(arg) for pair in zip(
+                ("--tls-ca-file", "--tls-cert", "--tls-key"), tls, strict=True) for arg in pair)]
         proc = self._spawn(name, [*args, "--scheduler-file", str(file)], env)
         deadline = time.monotonic() + START_TIMEOUT
         while time.monotonic() < deadline and proc.poll() is None:
@@ -437,3 +442,154 @@ def test_cli_local_cluster_bad_config_exits_2(tmp_path, capsys):
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     left = {p.pid for p in psutil.Process().children(recursive=True)} - before
     assert not left
+
+
+# --- TLS: a cluster only the holders of its CA's certificates can use ------------------
+
+
+def _openssl(*args: str, cwd: Path) -> None:
+    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True)
+
+
+def make_certificates(root: Path, name: str, ca: str = "ca") -> tuple[Path, Path]:
+    """A certificate and key for `name` signed by the CA `ca` (made first if missing), as
+    docs/sweeps.md makes them: self-signed, for 127.0.0.1."""
+    if not (root / f"{ca}.pem").exists():
+        _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1",
+                 "-subj", f"/CN=lugre-jax test {ca}", "-keyout", f"{ca}.key",
+                 "-out", f"{ca}.pem", cwd=root)  # fmt: skip
+    (root / f"{name}.ext").write_text("subjectAltName = IP:127.0.0.1\n")
+    _openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", f"/CN={name}",
+             "-keyout", f"{name}.key", "-out", f"{name}.csr", cwd=root)  # fmt: skip
+    _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key",
+             "-CAcreateserial", "-days", "1", "-extfile", f"{name}.ext",
+             "-out", f"{name}.pem", cwd=root)  # fmt: skip
+    return root / f"{name}.pem", root / f"{name}.key"
+
+
+@pytest.fixture(scope="module")
+def tls_cluster(tmp_path_factory):
+    """A TLS-only scheduler on 127.0.0.1 and a `lugre-jax worker` left to choose where it
+    listens (no --host); certificates of one self-signed CA for each, and for the client."""
+    if shutil.which("openssl") is None:
+        pytest.skip("needs the openssl command to make the test CA")
+    root = tmp_path_factory.mktemp("tls")
+    scheduler_cert, scheduler_key = make_certificates(root, "scheduler")
+    worker_cert, worker_key = make_certificates(root, "worker")
+    client = make_certificates(root, "client")
+    ca = root / "ca.pem"
+    with processes(root) as procs:
+        address = procs.scheduler(tls=(ca, scheduler_cert, scheduler_key))
+        assert address.startswith("tls://127.0.0.1:")
+        command = [sys.executable, "-m", "lugre_jax.cli", "worker", address,
+                   "--tls-ca-file", str(ca), "--tls-cert", str(worker_cert),
+                   "--tls-key", str(worker_key), "--", "--name", "tls-worker",
+                   "--no-dashboard", "--no-nanny", "--death-timeout", "60",
+                   "--local-directory", str(root / "worker")]  # fmt: skip
+        procs._spawn("tls-worker", command, {"TMPDIR": str(root)}, dask=False)
+        security = Security(tls_ca_file=str(ca), tls_client_cert=str(client[0]),
+                            tls_client_key=str(client[1]), require_encryption=True)  # fmt: skip
+        with Client(address, timeout=START_TIMEOUT, security=security,
+                    set_as_default=False) as admin:  # fmt: skip
+            admin.wait_for_workers(1, timeout=START_TIMEOUT)
+        yield address, ca, client, root
+
+
+def test_tls_sweep_matches_in_process(config, reference, tls_cluster, tmp_path):
+    from lugre_jax import cli
+
+    address, ca, (cert, key), _ = tls_cluster
+    out = tmp_path / "out"
+    rc = cli.main(["sweep", str(config.path), "--out", str(out), "--scheduler", address,
+                   "--tls-ca-file", str(ca), "--tls-cert", str(cert), "--tls-key", str(key),
+                   "--no-plots", "--no-progress"])  # fmt: skip
+    assert rc == 0
+    assert_same_table(pd.read_parquet(out / "results.parquet"), reference)
+    run = json.loads((out / "run.json").read_text())
+    # The worker listens where it reaches the scheduler (loopback), over TLS.
+    assert [w.rsplit(":", 1)[0] for w in run["executor"]["workers"]] == ["tls://127.0.0.1"]
+
+
+def test_tls_client_without_the_certificate_is_refused(config, tls_cluster, tmp_path, capsys):
+    from lugre_jax import cli
+
+    address, ca, _, root = tls_cluster
+    rogue = make_certificates(root, "rogue", ca="rogue-ca")  # another CA's certificate
+    base = ["sweep", str(config.path), "--out", str(tmp_path / "out"), "--scheduler", address,
+            "--no-progress"]  # fmt: skip
+    for extra in ([],  # no certificate at all
+                  ["--tls-ca-file", str(ca), "--tls-cert", str(rogue[0]),
+                   "--tls-key", str(rogue[1])]):  # fmt: skip
+        assert cli.main([*base, *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and address in err[0], err
+    assert not (tmp_path / "out").exists()
+    # The scheduler itself refuses them: plain TCP, and TLS with the other CA's certificate.
+    with pytest.raises((OSError, TimeoutError)):
+        Client(address.replace("tls://", "tcp://"), timeout=5, set_as_default=False)
+    security = Security(tls_ca_file=str(ca), tls_client_cert=str(rogue[0]),
+                        tls_client_key=str(rogue[1]), require_encryption=True)  # fmt: skip
+    with pytest.raises((OSError, TimeoutError)):
+        Client(address, timeout=5, security=security, set_as_default=False)
+
+
+def test_tls_flags_need_a_tls_scheduler(config, tmp_path, capsys):
+    from lugre_jax import cli
+
+    missing = str(tmp_path / "nope.pem")
+    assert cli.main(["sweep", str(config.path), "--out", str(tmp_path / "out"), "--scheduler",
+                     "tls://127.0.0.1:1", "--tls-ca-file", missing]) == 2  # fmt: skip
+    assert f"--tls-ca-file {missing}: no such file" in capsys.readouterr().err
+    cert = tmp_path / "c.pem"
+    cert.write_text("")
+    assert cli.main(["sweep", str(config.path), "--out", str(tmp_path / "out"), "--scheduler",
+                     "tcp://127.0.0.1:1", "--tls-cert", str(cert)]) == 2  # fmt: skip
+    assert "need a tls://HOST:PORT scheduler" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_worker_listens_where_it_reaches_the_scheduler():
+    from lugre_jax.sweep.dask_local import interface_toward, parse_scheduler
+
+    assert interface_toward("tls://127.0.0.1:8786") == "127.0.0.1"
+    assert interface_toward("tcp://localhost:8786") in ("127.0.0.1", "::1")
+    assert interface_toward("local:2") is None
+    assert parse_scheduler("tls://10.0.0.1:8786") == ("tls", "tls://10.0.0.1:8786")
+
+
+def test_tls_from_dask_config(config, reference, tls_cluster, tmp_path):
+    """No flags: Dask's own `distributed.comm.tls` config (a file or DASK_* variables)."""
+    import dask
+
+    from lugre_jax import cli
+
+    address, ca, (cert, key), _ = tls_cluster
+    settings = {"distributed.comm.require-encryption": True,
+                "distributed.comm.tls.ca-file": str(ca),
+                "distributed.comm.tls.client.cert": str(cert),
+                "distributed.comm.tls.client.key": str(key)}  # fmt: skip
+    with dask.config.set(settings):
+        rc = cli.main(["sweep", str(config.path), "--out", str(tmp_path / "out"),
+                       "--scheduler", address, "--no-plots", "--no-progress"])  # fmt: skip
+    assert rc == 0
+    assert_same_table(pd.read_parquet(tmp_path / "out" / "results.parquet"), reference)
+
+
+@pytest.mark.parametrize("argv, own, dask", [
+    (["--", "--name", "w"], [], ["--host", "127.0.0.1", "--name", "w"]),
+    (["--nworkers", "2", "--tls-cert", "c.pem", "--", "--name", "w"],
+     ["--tls-cert", "c.pem"], ["--host", "127.0.0.1", "--name", "w"]),
+    (["--", "--host", "0.0.0.0"], [], ["--host", "0.0.0.0"]),  # told where: as told
+])  # fmt: skip
+def test_worker_command_line(monkeypatch, argv, own, dask):
+    """`lugre-jax worker ADDRESS [own options] [-- dask worker options]`: its own options
+    after ADDRESS too, and a listening address on the interface toward the scheduler
+    unless one is given."""
+    from lugre_jax import cli
+
+    ran = []
+    monkeypatch.setattr(os, "execve", lambda exe, command, env: ran.append(command))
+    cli.main(["worker", "tls://127.0.0.1:8786", *argv])
+    nworkers = "2" if "--nworkers" in argv else "1"
+    assert ran[0][3:] == ["tls://127.0.0.1:8786", "--nthreads", "1", "--nworkers", nworkers,
+                          "--preload", "lugre_jax.sweep.dask_preload", *own, *dask]  # fmt: skip

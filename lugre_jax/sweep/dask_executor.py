@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from distributed import Client, KilledWorker, LocalCluster, WorkerPlugin, as_completed
+from distributed import Client, KilledWorker, LocalCluster, Security, WorkerPlugin, as_completed
 from distributed.core import rpc
 
 from ..runtime import worker_environment
@@ -117,8 +117,9 @@ def worker_report(dask_worker=None) -> dict[str, Any]:
             "core": cores[0] if len(cores) == 1 else None}  # fmt: skip
 
 
-def _identify(address: str, timeout: float) -> dict[str, Any]:
-    """Ask `address` who it is, within `timeout` seconds in all.
+def _identify(address: str, timeout: float, connection_args: dict) -> dict[str, Any]:
+    """Ask `address` who it is, within `timeout` seconds in all (`connection_args`: the
+    client's TLS context, `Security.get_connection_args`).
 
     `Client` alone can wait forever on a port where something other than Dask listens (its
     handshake read has no timeout, dask/distributed#8071), so the first contact is bounded
@@ -126,7 +127,7 @@ def _identify(address: str, timeout: float) -> dict[str, Any]:
     """
 
     async def identity():
-        async with rpc(address, timeout=timeout) as remote:
+        async with rpc(address, timeout=timeout, connection_args=connection_args) as remote:
             return await remote.identity()
 
     def bounded():
@@ -142,8 +143,11 @@ class DaskExecutor:
     **Arguments:**
 
     - `scheduler`: `"tcp://HOST:PORT"` connects to a running scheduler (its workers need
-      `lugre_jax` installed); `"local:N"` starts N single-threaded worker processes on
-      127.0.0.1, owned and closed by this executor.
+      `lugre_jax` installed), `"tls://HOST:PORT"` to one that takes TLS only; `"local:N"`
+      starts N single-threaded worker processes on 127.0.0.1, owned and closed by this
+      executor.
+    - `security`: a `distributed.Security` for a `tls://` scheduler (its CA, this client's
+      certificate and key); None: Dask's config (`distributed.comm.tls`).
     - `connect_timeout`: seconds to reach the scheduler and for its first worker to join.
     - `cache_dir`: the workers' compilation cache (see `runtime.configure`; a path on the
       worker's machine).
@@ -162,7 +166,7 @@ class DaskExecutor:
 
     def __init__(self, scheduler: str, *, connect_timeout: float = 10.0,
                  cache_dir: str | None = None, workers: LocalWorkers | None = None,
-                 spec: SessionSpec | None = None):  # fmt: skip
+                 spec: SessionSpec | None = None, security: Security | None = None):  # fmt: skip
         self.spec = scheduler
         self.connect_timeout = connect_timeout
         kind, target = parse_scheduler(scheduler)
@@ -187,8 +191,16 @@ class DaskExecutor:
             self.local.start(self.cluster.scheduler_address)
             target = self.cluster
         else:
+            security = security if security is not None else Security()  # Dask's config
+            if kind == "tls" and not (security.tls_client_cert and security.tls_ca_file):
+                raise SchedulerError(
+                    f"{scheduler}: a TLS scheduler needs its CA and this client's certificate "
+                    "and key: --tls-ca-file, --tls-cert, --tls-key, or distributed.comm.tls "
+                    "(ca-file, client.cert, client.key) in Dask's config"
+                )
             try:
-                identity = _identify(target, connect_timeout)
+                identity = _identify(target, connect_timeout,
+                                     security.get_connection_args("client"))  # fmt: skip
             except TimeoutError:
                 raise SchedulerError(
                     f"no Dask scheduler answered at {scheduler} within {connect_timeout:g} s "
@@ -202,7 +214,8 @@ class DaskExecutor:
                 server = identity.get("type", "unknown server")
                 raise SchedulerError(f"{scheduler} is a Dask {server}, not a scheduler")
         try:
-            self.client = Client(target, timeout=connect_timeout, set_as_default=False)
+            self.client = Client(target, timeout=connect_timeout, set_as_default=False,
+                                 security=security)  # fmt: skip
         except (OSError, TimeoutError) as exc:
             self._close_cluster()
             raise SchedulerError(

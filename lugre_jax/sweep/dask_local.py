@@ -30,7 +30,8 @@ import sys
 
 from ..runtime import worker_environment
 
-_TCP = re.compile(r"tcp://(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\[\]]+):(?P<port>\d{1,5})")
+_REMOTE = re.compile(r"(?P<scheme>tcp|tls)://(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\[\]]+)"
+                     r":(?P<port>\d{1,5})")  # fmt: skip
 _LOCAL = re.compile(r"local:(?P<workers>\d+)")
 POLL = 0.05  # s: how often the zygote looks for a dead worker (the time to replace one)
 
@@ -40,22 +41,70 @@ class SchedulerError(Exception):
 
 
 def parse_scheduler(scheduler: str) -> tuple[str, str | int]:
-    """`"tcp://HOST:PORT"` → `("tcp", address)`; `"local:N"` → `("local", N)`.
+    """`"tcp://HOST:PORT"` → `("tcp", address)`, `"tls://HOST:PORT"` → `("tls", address)`;
+    `"local:N"` → `("local", N)`.
 
     Raises `SchedulerError` for anything else.
     """
     text = scheduler.strip() if isinstance(scheduler, str) else ""
-    if (match := _TCP.fullmatch(text)) and 0 < int(match["port"]) < 65536:
-        return "tcp", text
+    if (match := _REMOTE.fullmatch(text)) and 0 < int(match["port"]) < 65536:
+        return match["scheme"], text
     if match := _LOCAL.fullmatch(text):
         workers = int(match["workers"])
         if workers >= 1:
             return "local", workers
         raise SchedulerError(f"scheduler {scheduler!r}: local:N needs N >= 1 workers")
     raise SchedulerError(
-        f"scheduler {scheduler!r} is not 'tcp://HOST:PORT' (a running Dask scheduler) "
-        "or 'local:N' (N worker processes on this machine)"
+        f"scheduler {scheduler!r} is not 'tcp://HOST:PORT' or 'tls://HOST:PORT' (a running "
+        "Dask scheduler) or 'local:N' (N worker processes on this machine)"
     )
+
+
+# Dask's own TLS options (`distributed.comm.tls`), as `dask scheduler` and `dask worker`
+# take them: one CA that signs every certificate of the cluster, and this process's
+# certificate and key. Dask's TLS is mutual: a peer without a certificate of that CA is
+# refused, whichever side it is.
+TLS_FLAGS = {"ca_file": "--tls-ca-file", "cert": "--tls-cert", "key": "--tls-key"}
+
+
+def tls_config(ca_file: str | None, cert: str | None, key: str | None) -> dict[str, object]:
+    """Dask config for a client of a TLS cluster (for `dask.config.set`): the flags that
+    were given, encryption required; {} when none was. A file that is not there is a
+    `SchedulerError`, named."""
+    given = {"ca_file": ca_file, "cert": cert, "key": key}
+    for name, path in given.items():
+        if path is not None and not os.path.isfile(path):
+            raise SchedulerError(f"{TLS_FLAGS[name]} {path}: no such file")
+    if all(path is None for path in given.values()):
+        return {}
+    settings: dict[str, object] = {"distributed.comm.require-encryption": True}
+    if ca_file is not None:
+        settings["distributed.comm.tls.ca-file"] = os.path.abspath(ca_file)
+    for name in ("cert", "key"):
+        if given[name] is not None:
+            settings[f"distributed.comm.tls.client.{name}"] = os.path.abspath(given[name])
+    return settings
+
+
+def interface_toward(address: str) -> str | None:
+    """The IP address of this machine's interface that reaches the scheduler at `address`
+    (`tcp://` or `tls://HOST:PORT`), from the route the OS would take (a UDP socket's
+    connect sends nothing); None where it cannot be told (a malformed address, no route).
+    A worker listens there rather than on every interface."""
+    import socket
+
+    match = _REMOTE.fullmatch(address.strip())
+    if match is None:
+        return None
+    host = match["host"].strip("[]")
+    try:
+        family, _, _, _, target = socket.getaddrinfo(host, int(match["port"]),
+                                                     type=socket.SOCK_DGRAM)[0]  # fmt: skip
+        with socket.socket(family, socket.SOCK_DGRAM) as sock:
+            sock.connect(target)
+            return sock.getsockname()[0]
+    except OSError:
+        return None
 
 
 def start_local(scheduler: str) -> LocalWorkers | None:
