@@ -16,38 +16,20 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
+from test_sweep import NARROW, SMALL
 
 from lugre_jax import cli
 
-# 24 members through 8 slots in segments of 2: a part per call of the solve, several parts.
-CONFIG = """
-[sweep]
-method = "sobol"
-n = 24
-seed = 3
-[params.m]
-low = 50.0
-high = 110.0
-[params.C]
-low = 0.28e-6
-high = 0.42e-6
-[params.E]
-low = 5e7
-high = 5e8
-scale = "log"
-[simulation]
-t1 = 1.0
-[execution]
-workers = 0
-width = 8
-segment = 2
-"""
+# test_sweep's 24 members through 8 slots in segments of 2: a part per call, several parts.
+CONFIG = SMALL.replace("workers = 0", NARROW)
 
 
 def _sweep(config: Path, out: Path, *extra: str, fsize: int | None = None):
     """`lugre-jax sweep` in a process of its own, each of its files limited to `fsize`
     bytes (RLIMIT_FSIZE, as a full disk would refuse a write: EFBIG, with SIGXFSZ ignored
-    so that the write fails rather than the process)."""
+    so that the write fails rather than the process). Its cache directory is the
+    module's own, beside the config: a limited run that had to compile would leave XLA's
+    entry cut short there (JAX writes it in place), not in the cache of every test."""
 
     def limit() -> None:
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
@@ -55,14 +37,15 @@ def _sweep(config: Path, out: Path, *extra: str, fsize: int | None = None):
 
     command = [sys.executable, "-m", "lugre_jax.cli", "sweep", str(config), "--out", str(out),
                "--no-progress", *extra]  # fmt: skip
-    return subprocess.run(command, capture_output=True, text=True, timeout=600,
+    env = dict(os.environ, LUGRE_JAX_CACHE=str(config.parent / "cache"))
+    return subprocess.run(command, capture_output=True, text=True, timeout=600, env=env,
                           preexec_fn=limit if fsize else None)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """An uninterrupted run (which also leaves the compiled solve in the cache, so that
-    the limited runs below write nothing there)."""
+    """An uninterrupted run (which also leaves the compiled solve in the module's cache,
+    so that the limited runs below write nothing there)."""
     root = tmp_path_factory.mktemp("ref")
     config = root / "sweep.toml"
     config.write_text(CONFIG)
