@@ -139,8 +139,12 @@ def cmd_design(args) -> int:
 
     result = run_design(load_design(args.config), args.out)
     fitted = ", ".join(f"{k} = {v:.6g}" for k, v in result["fitted"].items())
+    iterations = result["iterations"]  # a count, or the list of iterates
+    count = len(iterations) if isinstance(iterations, list) else iterations
     print(f"{result['kind']}: {fitted}; status {result['status']}, "
-          f"{result['iterations']} iterations; wrote {args.out}/design.json")  # fmt: skip
+          f"{count} iterations; wrote {args.out}/design.json")  # fmt: skip
+    if result.get("status") not in ("ok", None) and result.get("note"):
+        print(f"lugre-jax: note: {result['note']}", file=sys.stderr)
     return 0
 
 
@@ -216,7 +220,7 @@ def cmd_sweep(args) -> int:
     try:
         result = run_sweep(config, args.out, resume=args.resume, replace=args.replace,
                            executor=executor, progress=not args.no_progress,
-                           plots=not args.no_plots)  # fmt: skip
+                           plots=not args.no_plots, extend=args.extend or 0)  # fmt: skip
     finally:
         if executor is not None:
             executor.close()
@@ -234,16 +238,28 @@ def _sweep_setup(args, local):
     if args.chunk_size is not None:
         overrides["execution.chunk_size"] = args.chunk_size
     config = load_config(args.config, overrides)
+    if args.extend == 0:
+        raise UsageError("--extend N needs N ≥ 1 (the members to add)")
+    if args.extend is not None and (args.replace or args.resume):
+        raise UsageError("--extend continues a finished sweep: without --resume or --replace")
     executor = None
     if args.scheduler is not None:
-        from .sweep import sampling
+        from .sweep import extend, sampling
         from .sweep.engine import make_executor, session_spec
         from .sweep.store import SweepStore
 
         # Check the config and DIR before reaching out to a cluster.
-        sampling.check(config)
-        SweepStore(args.out).check(config.sha256(), sampling.count(config), resume=args.resume,
-                                   replace=args.replace)  # fmt: skip
+        store = SweepStore(args.out)
+        if args.extend:
+            held = extend.held(config, store)
+            grown = extend.grown(config, store, args.extend)
+            sampling.check(grown)
+            store.check(held.sha256(), sampling.count(held), resume=True)
+        else:
+            held = extend.held(config, store) if args.resume else config
+            sampling.check(held)
+            store.check(held.sha256(), sampling.count(held), resume=args.resume,
+                        replace=args.replace)  # fmt: skip
         with _tls(args):
             executor = make_executor(0, scheduler=args.scheduler, spec=session_spec(config),
                                      local=local)  # fmt: skip
@@ -445,6 +461,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", required=True, metavar="DIR", help="output directory")
     sw.add_argument("--resume", action="store_true",
                     help="continue a sweep interrupted in DIR (every member exactly once)")
+    sw.add_argument("--extend", type=_count, metavar="N",
+                    help="add N members to the finished sobol, lhs or random sweep DIR holds "
+                    "(only they are solved; the summary is computed again)")
     sw.add_argument("--replace", action="store_true",
                     help="remove the sweep DIR holds and start over (with --resume: only "
                     "if it is of another config)")

@@ -189,6 +189,45 @@ def convergence(conv: dict, path: str | Path) -> Path:
                    Path(path))  # fmt: skip
 
 
+def design_convergence(iterates, targets, path: str | Path, *, objective: str) -> Path:
+    """A design study's objective and each constraint's probability at every iterate."""
+    fig, axes = _panels(1, 2, (10, 3.6))
+    steps = np.arange(len(iterates))
+    axes[0, 0].plot(steps, [it["objective"] for it in iterates], "o-", ms=3)
+    axes[0, 0].set_title(objective, fontsize=10)
+    for j, target in enumerate(targets):
+        line = axes[0, 1].plot(steps, [it["constraints"][j]["probability"] for it in iterates],
+                               "o-", ms=3, label=iterates[0]["constraints"][j]["metric"])[0]
+        axes[0, 1].axhline(target, color=line.get_color(), ls="--", lw=1)
+    axes[0, 1].set_title("P(constraint met) on the common members (dashed: target)",
+                         fontsize=10)  # fmt: skip
+    if targets:
+        axes[0, 1].legend(fontsize=8)
+    for ax in axes[0]:
+        ax.set_xlabel("iteration")
+    return _finish(fig, axes, "design study: convergence", Path(path))
+
+
+def before_after(start, design, path: str | Path, *, metric: str, low=None, high=None) -> Path:
+    """The distribution of `metric` at the start and at the design, spec limits drawn."""
+    start, design = (np.asarray(a, dtype=float) for a in (start, design))
+    start, design = start[np.isfinite(start)], design[np.isfinite(design)]
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    both = np.concatenate([start, design])
+    bins = np.linspace(both.min(), both.max(), 60) if both.size else 10
+    ax.hist(start, bins=bins, density=True, alpha=0.5, label=f"start ({len(start)} members)")
+    ax.hist(design, bins=bins, density=True, alpha=0.5, label=f"design ({len(design)} members)")
+    for bound in (low, high):
+        if bound is not None:
+            ax.axvline(bound, color="tab:red", ls="--", lw=1.5)
+    ax.set_xlabel(metric)
+    ax.set_ylabel("density")
+    ax.set_title(f"{metric}: start and design" + (" (dashed: spec)" if low or high else ""))
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
 def sobol_bars(frame, path: str | Path, *, title: str) -> Path:
     """First-order and total Sobol indices per parameter, with confidence intervals."""
     fig, ax = plt.subplots(figsize=(7, 4))

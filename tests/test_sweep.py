@@ -84,7 +84,7 @@ def test_sweep_writes_table_run_and_plots(reference_sweep, small_config):
     assert saved["members_per_second"] > 0
     # Slot-steps ÷ the members' own steps: at least 1, and what the rows add up to.
     assert saved["lockstep"] >= 1.0 and saved["member_steps"] == int(table["num_steps"].sum())
-    assert set(saved["seconds"]) == {"setup", "solve", "assemble", "plots", "total"}
+    assert set(saved["seconds"]) == {"setup", "solve", "assemble", "plots", "summary", "total"}
     assert [p.name for p in store.plots_dir.glob("*.png")] == ["sweep.png"]
     assert not store.lock_path.exists() or store.lock_path.read_text()  # released
 

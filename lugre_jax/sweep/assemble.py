@@ -12,7 +12,14 @@ from collections import Counter
 
 import numpy as np
 
-from ..solver.columns import derivative_name, elasticity_name, metric_names
+from ..solver.columns import (
+    DERIVED_METRICS,
+    add_derived,
+    derivative_name,
+    derived_derivatives,
+    elasticity_name,
+    metric_names,
+)
 from ..solver.status import labels
 from . import sampling
 from .config import SweepConfig
@@ -22,20 +29,28 @@ from .store import SweepStore, read_checked, write_table, writing
 
 def column_order(config: SweepConfig) -> list[str]:
     order = (["member"] + sampling.varied_names(config) + list(metric_names(config.simulation))
-             + ["status", "num_steps", "pass"])  # fmt: skip
+             + list(DERIVED_METRICS) + ["status", "num_steps", "pass"])  # fmt: skip
     sens = config.sensitivity
     if sens is not None:
         order += [derivative_name(m, p) for m in sens.metrics for p in sens.wrt]
-        order += [elasticity_name(m, p) for m in sens.metrics for p in sens.wrt]
+        order += derived_derivatives(sens.metrics, sens.wrt)
+        order += [elasticity_name(m, p) for m in _differentiated(sens) for p in sens.wrt]
     return order
+
+
+def _differentiated(sens) -> list[str]:
+    """The metrics with derivative columns: those asked for, and the derived ones."""
+    derived = [m for m in DERIVED_METRICS if derived_derivatives(sens.metrics, sens.wrt)]
+    return [*sens.metrics, *derived]
 
 
 def part_columns(config: SweepConfig) -> list[str]:
     """The columns every part of `config`'s sweep holds (`engine._save`)."""
-    made = {"pass"}
+    made = {"pass", *DERIVED_METRICS}
     sens = config.sensitivity
     if sens is not None:
-        made |= {elasticity_name(m, p) for m in sens.metrics for p in sens.wrt}
+        made |= {elasticity_name(m, p) for m in _differentiated(sens) for p in sens.wrt}
+        made |= set(derived_derivatives(sens.metrics, sens.wrt))
     return [name for name in column_order(config) if name not in made]
 
 
@@ -62,13 +77,13 @@ def set_aside_damaged(store: SweepStore, config: SweepConfig, members: int) -> l
 
 def _finish(columns: dict[str, np.ndarray], config: SweepConfig, pass_name: str) -> dict:
     """A part's columns as the results table has them."""
-    out = dict(columns)
+    sens = config.sensitivity
+    out = add_derived(columns, sens.wrt if sens is not None else ())
     out["status"] = labels(out["status"])
     out["pass"] = np.full(len(out["member"]), pass_name)
-    sens = config.sensitivity
     if sens is not None:
         base = config.base_values()
-        for m in sens.metrics:
+        for m in _differentiated(sens):
             for p in sens.wrt:
                 theta = out[p] if p in out else np.full(len(out["member"]), base[p])
                 with np.errstate(divide="ignore", invalid="ignore"):

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model.names import ALL_NAMES, DEFAULTS, FRICTION_MODELS, SIGNS, physical_problems, suggest
-from ..solver.columns import NOT_DIFFERENTIABLE, metric_names
+from ..solver.columns import DERIVED_METRICS, NOT_DIFFERENTIABLE, metric_names
 from ..solver.settings import SOLVER_NAMES, SolverSettings
 from ..uq import distributions as dists
 from ..uq.copula import CorrelationError, validate_pairs
@@ -446,7 +446,7 @@ def _spec(path, table: Any, settings: SolverSettings) -> tuple[Limit, ...]:
     """`[spec.METRIC] low = …, high = …`: limits whose probability the summary reports."""
     if table is None:
         return ()
-    allowed = metric_names(settings)
+    allowed = metric_names(settings) + DERIVED_METRICS
     limits = []
     for metric, bounds in table.items():
         key = f"spec.{metric}"

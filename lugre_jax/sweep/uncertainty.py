@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from ..solver.columns import NOT_DIFFERENTIABLE, derivative_name, metric_names
+from ..solver.columns import DERIVED_METRICS, NOT_DIFFERENTIABLE, derivative_name, metric_names
 from ..uq import summary as uq_summary
 from . import sampling
 from .config import SweepConfig
@@ -18,6 +18,7 @@ from .config import SweepConfig
 def summarized_columns(config: SweepConfig) -> list[str]:
     """The metrics (but the `settled` flag) and the derivative columns asked for."""
     columns = [m for m in metric_names(config.simulation) if m != "settled"]
+    columns += list(DERIVED_METRICS)
     sens = config.sensitivity
     if sens is not None:
         columns += [derivative_name(m, p) for m in sens.metrics for p in sens.wrt]
@@ -56,15 +57,15 @@ def summarize(table, config: SweepConfig, stages: tuple[int, ...] = ()) -> dict[
     specs = {limit.metric: (limit.low, limit.high) for limit in config.spec}
     out["convergence"] = uq_summary.convergence(table, tracked_metrics(config), specs, sizes,
                                                 seed=config.seed)  # fmt: skip
-    return _json_safe(out)
+    return json_safe(out)
 
 
-def _json_safe(value):
+def json_safe(value):
     """NaN and ±inf as null, numpy scalars as Python numbers: strict JSON."""
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float) and not math.isfinite(value):

@@ -381,7 +381,10 @@ class WorkerPool:
                 worker.open(spec)
         finished: set[int] = set()
         isolating: int | None = None
-        first_ready: float | None = None
+        # Workers open on `spec` since an earlier run are ready already: no "ready" will
+        # come from them to start the dealing (a design study's iterations, one run each).
+        first_ready: float | None = started if any(w.ready for w in self.workers.values()) \
+            else None  # fmt: skip
         holding = True  # the first segments wait for every worker (READY_WAIT)
 
         def feed(worker: _Worker, most: int = IN_FLIGHT):

@@ -38,7 +38,7 @@ def _missing(valid: np.ndarray, status: np.ndarray | None) -> dict[str, int]:
     return {str(k): int(v) for k, v in sorted(Counter(status[~valid].tolist()).items())}
 
 
-def _bootstrap_moments(values: np.ndarray, seed: int,
+def bootstrap_moments(values: np.ndarray, seed: int,
                        replicates: int = REPLICATES) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """(replicates, columns) bootstrap means and sds of `values` (members, columns; NaN
     where a member has no value), each resample drawn once for every column."""
@@ -119,7 +119,7 @@ def describe(columns: Mapping[str, np.ndarray], status: np.ndarray | None = None
     with warnings.catch_warnings():  # a column without values is reported as NaN
         warnings.simplefilter("ignore", RuntimeWarning)
         if replicates:
-            boot_mean, boot_sd = _bootstrap_moments(values, seed, replicates)
+            boot_mean, boot_sd = bootstrap_moments(values, seed, replicates)
             mean_iv, sd_iv = _percentile_interval(boot_mean), _percentile_interval(boot_sd)
         else:
             mean_iv, sd_iv = _normal_theory(values)
@@ -136,11 +136,18 @@ def describe(columns: Mapping[str, np.ndarray], status: np.ndarray | None = None
         entry["mean"] = {"value": float(np.mean(x)), "interval": mean_iv[:, j].tolist()}
         entry["sd"] = {"value": float(np.std(x, ddof=1)), "interval": sd_iv[:, j].tolist()}
         for stat, p in QUANTILES.items():
-            lo, hi = _quantile_ranks(n, p)
-            entry[stat] = {"value": float(np.quantile(x, p)),
-                           "interval": [float(x[lo]), float(x[hi])]}  # fmt: skip
+            entry[stat] = quantile(x, p)
         out[name] = entry
     return out
+
+
+def quantile(values: np.ndarray, p: float) -> dict:
+    """{"value", "interval"} of the p-quantile of the finite `values` (`describe`'s)."""
+    x = np.sort(np.asarray(values, dtype=float)[np.isfinite(values)])
+    if len(x) < 2:
+        return {"value": math.nan, "interval": [math.nan, math.nan]}
+    lo, hi = _quantile_ranks(len(x), p)
+    return {"value": float(np.quantile(x, p)), "interval": [float(x[lo]), float(x[hi])]}
 
 
 def clopper_pearson(k: int, n: int, level: float = LEVEL) -> list[float]:
