@@ -6,8 +6,6 @@ values."""
 import errno
 import json
 import os
-import resource
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -24,22 +22,28 @@ from lugre_jax import cli
 CONFIG = SMALL.replace("workers = 0", NARROW)
 
 
+# Sets the limit, then becomes the command: the limit and SIGXFSZ ignored outlive exec. (A
+# `preexec_fn` would run Python in a child forked from this process's JAX threads.)
+_LIMITED = """
+import os, resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), int(sys.argv[1])))
+os.execv(sys.argv[2], sys.argv[2:])
+"""
+
+
 def _sweep(config: Path, out: Path, *extra: str, fsize: int | None = None):
     """`lugre-jax sweep` in a process of its own, each of its files limited to `fsize`
     bytes (RLIMIT_FSIZE, as a full disk would refuse a write: EFBIG, with SIGXFSZ ignored
     so that the write fails rather than the process). Its cache directory is the
     module's own, beside the config: a limited run that had to compile would leave XLA's
     entry cut short there (JAX writes it in place), not in the cache of every test."""
-
-    def limit() -> None:
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-        resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, fsize))
-
     command = [sys.executable, "-m", "lugre_jax.cli", "sweep", str(config), "--out", str(out),
                "--no-progress", *extra]  # fmt: skip
+    if fsize is not None:
+        command = [sys.executable, "-c", _LIMITED, str(fsize), *command]
     env = dict(os.environ, LUGRE_JAX_CACHE=str(config.parent / "cache"))
-    return subprocess.run(command, capture_output=True, text=True, timeout=600, env=env,
-                          preexec_fn=limit if fsize else None)  # fmt: skip
+    return subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
 
 
 @pytest.fixture(scope="module")
