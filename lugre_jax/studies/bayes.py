@@ -535,14 +535,19 @@ class Solves:
                 np.asarray(jacobian).reshape(*lead, self.n_observations, self.dim))  # fmt: skip
 
 
-def log_density(config: BayesConfig, solves: Solves | None = None):
+def log_density(config: BayesConfig, solves: Solves | None = None, *, gradient: bool = True):
     """(log-density of the sampler's z, `Solves`): z holds u per inferred parameter, then
     log σ per inferred noise; the density is the posterior's up to a constant, with its
-    gradient by forward-mode autodiff through the batched solve (a custom VJP)."""
+    gradient by forward-mode autodiff through the batched solve (a custom VJP).
+
+    `gradient=False`: the density alone, its solve inlined (pure JAX, no tangents), for a
+    gradient-free sampler (`benchmarks/bayes.py`'s emcee)."""
     import jax
     import jax.numpy as jnp
 
     obs = config.observations
+    if not gradient:
+        return _log_density(config, predictor(config)), None
     solves = Solves(config) if solves is None else solves
     d, n = len(config.priors), len(obs.value)
     shapes = (jax.ShapeDtypeStruct((n,), jnp.float64), jax.ShapeDtypeStruct((n, d), jnp.float64))
@@ -564,7 +569,14 @@ def log_density(config: BayesConfig, solves: Solves | None = None):
         return (jnp.where(jnp.isfinite(jacobian), jacobian, 0.0).T @ cotangent,)
 
     model.defvjp(model_fwd, model_bwd)
+    return _log_density(config, model), solves
 
+
+def _log_density(config: BayesConfig, model):
+    import jax.numpy as jnp
+
+    obs = config.observations
+    d = len(config.priors)
     column = jnp.asarray(obs.column)
     value = jnp.asarray(obs.value)
     fixed_sd = np.array([config.noise[c][1] if config.noise[c][0] == "sd" else np.nan
@@ -607,7 +619,7 @@ def log_density(config: BayesConfig, solves: Solves | None = None):
         loglik = jnp.sum(_normal_logpdf_array(value, predicted, sd[column]))
         return jnp.where(finite, lp + loglik, -jnp.inf)
 
-    return logdensity, solves
+    return logdensity
 
 
 def _normal_logpdf_array(x, mean, sd):
@@ -646,9 +658,12 @@ def _dtheta_du(prior: Prior, u: np.ndarray) -> np.ndarray:
 
 def initial_inverse_mass(config: BayesConfig, solves: Solves, z0: np.ndarray) -> np.ndarray:
     """Per chain, the inverse of a Gauss-Newton curvature of the log-density at its start
-    (the model's Jacobian weighted by the noise, plus the prior's): the likelihood is far
-    narrower than the prior, so an identity start sends the warmup's first window to
-    trees of the maximum depth until its step size shrinks."""
+    (the model's Jacobian weighted by the noise, plus the prior's), (chains, dim, dim).
+
+    The likelihood is far narrower than the priors, so an identity start sends the
+    warmup's first window to trees of the maximum depth until its step size shrinks; and
+    its parameters trade off along ridges (C against the friction), which a dense mass
+    matrix follows and a diagonal one does not."""
     d = len(config.priors)
     obs = config.observations
     u = z0[:, :d]
@@ -657,16 +672,16 @@ def initial_inverse_mass(config: BayesConfig, solves: Solves, z0: np.ndarray) ->
     _, jacobian = solves(theta)
     slope = np.stack([_dtheta_du(p, u[:, i]) for i, p in enumerate(config.priors)], axis=1)
     sd = np.array([config.noise[c][1] for c in obs.columns])[obs.column]
-    weighted = jacobian * slope[:, None, :] / sd[None, :, None]
-    curvature = np.nansum(weighted**2, axis=1)
+    weighted = np.nan_to_num(jacobian * slope[:, None, :] / sd[None, :, None])
     prior_curvature = [1 / p.values["sigma"] ** 2 if p.dist == "lognormal" else
                        1 / p.values["sd"] ** 2 if p.dist == "normal" else 0.5
                        for p in config.priors]  # fmt: skip
-    curvature = curvature + np.asarray(prior_curvature)
     counts = [2.0 * np.sum(obs.column == obs.columns.index(c)) for c in config.noise_inferred]
-    curvature = np.concatenate([curvature, np.broadcast_to(counts, (len(z0), len(counts)))],
-                               axis=1)  # fmt: skip
-    return 1.0 / curvature
+    dim = d + len(counts)
+    curvature = np.zeros((len(z0), dim, dim))
+    curvature[:, :d, :d] = np.einsum("cki,ckj->cij", weighted, weighted)
+    curvature[:, range(dim), range(dim)] += np.asarray(prior_curvature + counts)
+    return np.linalg.inv(curvature)
 
 
 def sample(config: BayesConfig, solves: Solves | None = None) -> dict[str, Any]:
@@ -686,7 +701,8 @@ def sample(config: BayesConfig, solves: Solves | None = None) -> dict[str, Any]:
         warm_key, draw_key = jax.random.split(key)
         adaptation = blackjax.window_adaptation(
             blackjax.nuts, logdensity, target_acceptance_rate=config.target_accept,
-            initial_inverse_mass_matrix=inverse_mass, max_num_doublings=depth)  # fmt: skip
+            is_mass_matrix_diagonal=False, initial_inverse_mass_matrix=inverse_mass,
+            max_num_doublings=depth)  # fmt: skip
         (state, parameters), warm_info = adaptation.run(warm_key, z0, num_steps=warmup_steps)
         kernel = blackjax.nuts(logdensity, **parameters)
 

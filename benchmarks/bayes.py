@@ -1,0 +1,198 @@
+"""Bayesian calibration: NUTS through the solver against a gradient-free sampler, and the
+coverage of its credible intervals on synthetic data.
+
+    .venv/bin/python -m benchmarks.bayes [--config sweeps/bayes_paper.toml]
+        [--chains 4 --warmup 500 --draws 1000] [--walkers 16] [--out FILE.json]
+    .venv/bin/python -m benchmarks.bayes --coverage [--repeats 20]
+        [--chains 4 --warmup 200 --draws 300] [--out FILE.json]
+
+Speed (the default): the config's posterior sampled by NUTS (`studies.bayes.sample`:
+compile first, then the timed run), then the same log-density (its solve inlined, values
+only) by emcee's affine-invariant ensemble (`emcee` from the `bench` extra, vectorized: one
+batched solve of every walker per step) for as many likelihood evaluations as NUTS made
+gradient evaluations, timed after a compiling call. Reported per sampler: wall seconds,
+evaluations, ESS (bulk, ArviZ) of the first inferred parameter (C in the paper's config)
+and ESS per second; emcee's ESS from its walkers as chains after discarding the first half.
+
+Coverage (`--coverage`): `--repeats` synthetic data sets (4 measurements each of two gate
+times, from known C and Fc plus seeded noise of known sd), each sampled from the same
+priors; reported per parameter how often the 90 % central credible interval holds the
+true value, and how many repeats had R-hat ≤ 1.01 for every parameter and no divergence.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TRUE = {"C": 0.36e-6, "Fc": 70.0}
+NOISE_SD = 0.004
+GATES = ((0.005, 0.02), (0.02, 0.035))
+SYNTHETIC = """
+[design]
+kind = "bayes"
+data = "data.csv"
+seed = {seed}
+[design.infer.C]
+dist = "lognormal"
+median = 0.34e-6
+sigma = 0.2
+[design.infer.Fc]
+dist = "truncnormal"
+mean = 60.0
+sd = 15.0
+low = 10.0
+high = 150.0
+[design.noise]
+t_gate0 = {{ sd = {sd} }}
+t_gate1 = {{ sd = {sd} }}
+[simulation]
+t1 = 0.8
+gates = [[0.005, 0.02], [0.02, 0.035]]
+"""
+
+
+def _overrides(config, args):
+    return dataclasses.replace(config, chains=args.chains, warmup=args.warmup, draws=args.draws)
+
+
+def speed(args) -> dict:
+    import emcee
+    import jax
+    import numpy as np
+
+    from lugre_jax.studies import bayes
+    from lugre_jax.studies.design import load_design
+
+    az = bayes._arviz()
+    config = _overrides(load_design(args.config), args)
+    name = config.inferred[0]
+    samples = bayes.sample(config)
+    idata = bayes.inference_data(config, samples)
+    summary = bayes.summarize(config, samples, idata)
+    nuts = {
+        "wall_seconds": samples["sampling_seconds"],
+        "compile_seconds": samples["compile_seconds"],
+        "gradient_evaluations": samples["gradient_evaluations"],
+        "member_solves": samples["member_solves"],
+        "divergences": summary["divergences"],
+        "r_hat": summary["posterior"][name]["r_hat"],
+        "ess_bulk": summary["posterior"][name]["ess_bulk"],
+    }
+    nuts["ess_per_second"] = nuts["ess_bulk"] / nuts["wall_seconds"]
+
+    logdensity, _ = bayes.log_density(config, gradient=False)
+    batched = jax.jit(jax.vmap(logdensity))
+    walkers = args.walkers
+    rng = np.random.default_rng(config.seed)
+    starts = np.concatenate([bayes.initial_positions(config, rng)
+                             for _ in range(-(-walkers // config.chains))])[:walkers]  # fmt: skip
+    batched(starts).block_until_ready()  # compile
+    steps = max(nuts["gradient_evaluations"] // walkers, 2)
+    sampler = emcee.EnsembleSampler(walkers, starts.shape[1],
+                                    lambda z: np.asarray(batched(z)), vectorize=True)  # fmt: skip
+    start = time.perf_counter()
+    sampler.run_mcmc(starts, steps, progress=False)
+    seconds = time.perf_counter() - start
+    chain = sampler.get_chain()[steps // 2:]  # (steps, walkers, dim): the second half
+    theta = np.asarray(bayes.to_theta(config.priors[0], chain[..., 0])).T
+    ess = float(az.ess(az.convert_to_dataset(theta), method="bulk")["x"])  # walkers as chains
+    peer = {
+        "wall_seconds": seconds,
+        "likelihood_evaluations": steps * walkers,
+        "walkers": walkers,
+        "acceptance": float(np.mean(sampler.acceptance_fraction)),
+        "r_hat": float(az.rhat(az.convert_to_dataset(theta))["x"]),
+        "ess_bulk": ess,
+        "ess_per_second": ess / seconds,
+    }
+    return {
+        "config": str(args.config),
+        "parameter": name,
+        "chains": config.chains,
+        "warmup": config.warmup,
+        "draws": config.draws,
+        "nuts": nuts,
+        "emcee": peer,
+        "ess_per_second_ratio": nuts["ess_per_second"] / peer["ess_per_second"],
+    }
+
+
+def coverage(args) -> dict:
+    import numpy as np
+
+    import lugre_jax as lj
+    from lugre_jax.studies import bayes
+    from lugre_jax.studies.design import load_design
+
+    exact = lj.simulate(lj.Params(**TRUE), t1=0.8, gates=GATES, rtol=1e-10, atol=1e-10,
+                        n_save=0).metrics  # fmt: skip
+    covered = dict.fromkeys(TRUE, 0)
+    converged, runs, solves = 0, [], None
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        for seed in range(args.repeats):
+            rng = np.random.default_rng(1000 + seed)
+            lines = ["t_gate0,t_gate1"] + [
+                f"{exact['t_gate0'] + NOISE_SD * rng.standard_normal()!r},"
+                f"{exact['t_gate1'] + NOISE_SD * rng.standard_normal()!r}"
+                for _ in range(4)
+            ]
+            (root / "data.csv").write_text("\n".join(lines) + "\n")
+            (root / "b.toml").write_text(SYNTHETIC.format(seed=seed, sd=NOISE_SD))
+            config = _overrides(load_design(root / "b.toml"), args)
+            # The same conditions every repeat: one compiled solve serves them all.
+            solves = bayes.Solves(config) if solves is None else solves
+            samples = bayes.sample(config, solves)
+            summary = bayes.summarize(config, samples, bayes.inference_data(config, samples))
+            post = summary["posterior"]
+            inside = {n: post[n]["q05"] < v < post[n]["q95"] for n, v in TRUE.items()}
+            ok = all(p["r_hat"] <= bayes.R_HAT_LIMIT for p in post.values()) and not summary[
+                "divergences"]
+            for n in TRUE:
+                covered[n] += inside[n]
+            converged += ok
+            runs.append({"seed": seed, "inside": inside, "converged": ok,
+                         "r_hat": {n: p["r_hat"] for n, p in post.items()},
+                         "divergences": summary["divergences"],
+                         "seconds": samples["sampling_seconds"]})  # fmt: skip
+            print(json.dumps(runs[-1]), flush=True)
+    return {"repeats": args.repeats, "chains": args.chains, "warmup": args.warmup,
+            "draws": args.draws, "covered": covered, "converged": converged,
+            "runs": runs}  # fmt: skip
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", type=Path, default=ROOT / "sweeps" / "bayes_paper.toml")
+    parser.add_argument("--coverage", action="store_true")
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--chains", type=int, default=4)
+    parser.add_argument("--warmup", type=int)
+    parser.add_argument("--draws", type=int)
+    parser.add_argument("--walkers", type=int, default=16)
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args(argv)
+    if args.warmup is None:
+        args.warmup = 200 if args.coverage else 500
+    if args.draws is None:
+        args.draws = 300 if args.coverage else 1000
+
+    from lugre_jax import runtime
+
+    runtime.configure()
+    result = coverage(args) if args.coverage else speed(args)
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
