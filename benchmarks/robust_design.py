@@ -2,7 +2,11 @@
 sample-average approximation, and what one iteration costs against a sweep.
 
     .venv/bin/python -m benchmarks.robust_design [--config sweeps/robust_throttle.toml]
-        [--members N] [--out results/bench/robust_design.json] [--quick]
+        [--members N] [--vars NAME:LOW:HIGH ...] [--out results/bench/robust_design.json]
+        [--quick]
+
+`--vars` adds design variables to the config's (started at their base value), to see how
+each optimiser scales with their number.
 
 1. The gradient design: SLSQP with the exact SAA gradients (`studies.robust.optimise`),
    from the config's start: its objective, members solved, wall time.
@@ -98,6 +102,7 @@ def main(argv=None) -> int:
     parser.add_argument("--config", type=Path, default=ROOT / "sweeps" / "robust_throttle.toml")
     parser.add_argument("--members", type=int)
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--vars", nargs="*", default=[], metavar="NAME:LOW:HIGH")
     parser.add_argument("--quick", action="store_true", help="128 members, 60 COBYLA steps")
     args = parser.parse_args(argv)
     runtime.configure()
@@ -108,6 +113,15 @@ def main(argv=None) -> int:
 
         config = dataclasses.replace(config, members=members, uncertainty=dataclasses.replace(
             config.uncertainty, n=members))  # fmt: skip
+    if args.vars:
+        import dataclasses
+
+        base = config.uncertainty.base_values()
+        extra = []
+        for spec in args.vars:
+            name, low, high = spec.split(":")
+            extra.append(robust.Variable(name, float(low), float(high), base[name]))
+        config = dataclasses.replace(config, variables=config.variables + tuple(extra))
     workers = config.uncertainty.execution.workers
     executor = make_executor(workers, spec=robust.spec_of(config, config.uncertainty))
     try:
@@ -165,7 +179,8 @@ def main(argv=None) -> int:
                 solves.append(json.loads((out / "run.json").read_text())["solve_seconds"])
     sweep = {"wall": float(np.median(walls)), "solve": float(np.median(solves))}
     result = {
-        "cpu": cpu_model(), "members": members, "workers": workers, "gradient": gradient,
+        "cpu": cpu_model(), "members": members, "workers": workers,
+        "variables": list(config.names), "gradient": gradient,
         "cobyla": cobyla,
         "members_ratio": (cobyla["members_to_within_1pct"] / gradient["members_to_within_1pct"]
                           if cobyla["members_to_within_1pct"]

@@ -64,12 +64,14 @@ _VAR_KEYS = ("low", "high", "start")
 _QUANTILE = re.compile(r"^p(\d\d)$")
 STATS_HELP = "mean, sd, mean+2sd, or a quantile p01..p99"
 UNDEFINED_OBJECTIVE = 1e6  # scaled objective where no member has the metric
-# SLSQP's stop: the scaled objective's change between iterates (it is ~1 at the start); a
-# few common members move a tail statistic by more, so tighter only adds iterations.
-FTOL = 1e-7
+# SLSQP's stop: the scaled objective's change between iterates (its first step moves it by
+# ~FIRST_STEP²): a tail statistic of common members is not smoother than that, so tighter
+# only adds iterations; a target's squared distance goes to 0, 1e-8 at a miss of 1e-4.
+FTOL = {"minimize": 1e-7, "target": 1e-12}
 # A constraint met to within this much probability is met: SLSQP's iterates sit on an
 # active constraint to about 1e-8, on either side.
 FEASIBILITY_TOLERANCE = 1e-6
+FIRST_STEP = 0.1  # the first step's length in the scaled design box [0, 1]^k
 
 
 @dataclasses.dataclass(frozen=True)
@@ -419,16 +421,21 @@ class Problem:
             "probability_missing_as_outside"] for c in config.constraints]
         if obj.sense == "target":
             f = ((value - obj.value) / obj.value) ** 2
-            df = 2 * (value - obj.value) / obj.value**2 * grad
+            df = 2 * (value - obj.value) / obj.value**2 * grad * chain
         else:
-            if self.scale is None:
-                self.scale = abs(value) if math.isfinite(value) and value else 1.0
-            f, df = value / self.scale, grad / self.scale
+            f, df = value, grad * chain
+        if self.scale is None:
+            # SLSQP's first step is the gradient itself (its Hessian estimate starts as the
+            # identity): scaled so that it moves FIRST_STEP of the box, not to its corners,
+            # where members run to the end of the stroke and lose their metrics.
+            norm = float(np.linalg.norm(df))
+            self.scale = norm / FIRST_STEP if math.isfinite(norm) and norm > 0 else 1.0
+        f, df = f / self.scale, df / self.scale
         if not math.isfinite(f):  # no member has a value here: a wall the search backs off
             f, df = UNDEFINED_OBJECTIVE, np.zeros_like(grad)
         out = {
             "design": design, "statistic": value, "statistic_gradient": grad,
-            "f": f, "df_dx": df * chain,
+            "f": f, "df_dx": df,
             "probabilities": [p for p, _ in probabilities],
             "dp_dx": [dp * chain for _, dp in probabilities],
             "exact_probabilities": exact,
@@ -471,7 +478,7 @@ def optimise(problem: Problem) -> tuple[np.ndarray, list[dict], str]:
     result = minimize(lambda x: problem.evaluate(x)["f"], x0,
                       jac=lambda x: problem.evaluate(x)["df_dx"], method="SLSQP",
                       bounds=[(0.0, 1.0)] * len(x0), constraints=constraints, callback=record,
-                      options={"maxiter": config.max_iterations, "ftol": FTOL})  # fmt: skip
+                      options={"maxiter": config.max_iterations, "ftol": FTOL[config.objective.sense]})  # fmt: skip
     # The best iterate seen: feasible first (smoothed constraints), then the objective.
     candidates = list(problem.cache.items())
     feasible = [(k, o) for k, o in candidates if problem.feasible(o)]
