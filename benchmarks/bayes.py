@@ -3,7 +3,7 @@ coverage of its credible intervals on synthetic data.
 
     .venv/bin/python -m benchmarks.bayes [--config sweeps/bayes_paper.toml]
         [--chains 4 --warmup 500 --draws 1000] [--walkers 16] [--out FILE.json]
-    .venv/bin/python -m benchmarks.bayes --coverage [--repeats 20]
+    .venv/bin/python -m benchmarks.bayes --coverage [--repeats 20] [--first-seed 0]
         [--chains 4 --warmup 200 --draws 300] [--out FILE.json]
 
 Speed (the default): the config's posterior sampled by NUTS (`studies.bayes.sample`:
@@ -81,6 +81,8 @@ def speed(args) -> dict:
         "gradient_evaluations": samples["gradient_evaluations"],
         "member_solves": samples["member_solves"],
         "divergences": summary["divergences"],
+        "convergence_problems": bayes.convergence_problems(config, summary),
+        "posterior": summary["posterior"],
         "r_hat": summary["posterior"][name]["r_hat"],
         "ess_bulk": summary["posterior"][name]["ess_bulk"],
     }
@@ -99,7 +101,7 @@ def speed(args) -> dict:
     start = time.perf_counter()
     sampler.run_mcmc(starts, steps, progress=False)
     seconds = time.perf_counter() - start
-    chain = sampler.get_chain()[steps // 2:]  # (steps, walkers, dim): the second half
+    chain = sampler.get_chain()[steps // 2 :]  # (steps, walkers, dim): the second half
     theta = np.asarray(bayes.to_theta(config.priors[0], chain[..., 0])).T
     ess = float(az.ess(az.convert_to_dataset(theta), method="bulk")["x"])  # walkers as chains
     peer = {
@@ -136,7 +138,7 @@ def coverage(args) -> dict:
     converged, runs, solves = 0, [], None
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        for seed in range(args.repeats):
+        for seed in range(args.first_seed, args.first_seed + args.repeats):
             rng = np.random.default_rng(1000 + seed)
             lines = ["t_gate0,t_gate1"] + [
                 f"{exact['t_gate0'] + NOISE_SD * rng.standard_normal()!r},"
@@ -152,8 +154,10 @@ def coverage(args) -> dict:
             summary = bayes.summarize(config, samples, bayes.inference_data(config, samples))
             post = summary["posterior"]
             inside = {n: post[n]["q05"] < v < post[n]["q95"] for n, v in TRUE.items()}
-            ok = all(p["r_hat"] <= bayes.R_HAT_LIMIT for p in post.values()) and not summary[
-                "divergences"]
+            ok = (
+                all(p["r_hat"] <= bayes.R_HAT_LIMIT for p in post.values())
+                and not summary["divergences"]
+            )
             for n in TRUE:
                 covered[n] += inside[n]
             converged += ok
@@ -162,9 +166,9 @@ def coverage(args) -> dict:
                          "divergences": summary["divergences"],
                          "seconds": samples["sampling_seconds"]})  # fmt: skip
             print(json.dumps(runs[-1]), flush=True)
-    return {"repeats": args.repeats, "chains": args.chains, "warmup": args.warmup,
-            "draws": args.draws, "covered": covered, "converged": converged,
-            "runs": runs}  # fmt: skip
+    return {"repeats": args.repeats, "first_seed": args.first_seed, "chains": args.chains,
+            "warmup": args.warmup, "draws": args.draws, "covered": covered,
+            "converged": converged, "runs": runs}  # fmt: skip
 
 
 def main(argv=None) -> None:
@@ -172,6 +176,7 @@ def main(argv=None) -> None:
     parser.add_argument("--config", type=Path, default=ROOT / "sweeps" / "bayes_paper.toml")
     parser.add_argument("--coverage", action="store_true")
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--first-seed", type=int, default=0, help="coverage: of the repeats")
     parser.add_argument("--chains", type=int, default=4)
     parser.add_argument("--warmup", type=int)
     parser.add_argument("--draws", type=int)

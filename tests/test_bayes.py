@@ -161,9 +161,11 @@ def test_trajectory_data_are_the_model_samples_interpolated(tmp_path):
     times = np.array([0.05, 0.1234, 0.3, 0.45, 0.8])
     lines = ["m,t,x"] + [f"{m},{t},0.0" for m in (80.0, 95.0) for t in times]
     (tmp_path / "traj.csv").write_text("\n".join(lines) + "\n")
-    text = _config_text(data="traj.csv").replace(
-        't_gate0 = { sd = 0.004 }\nt_gate1 = { sd = 0.004 }', "x = { sd = 1e-4 }"
-    ).replace("[simulation]\n", "[simulation]\nn_save = 2001\n")
+    text = (
+        _config_text(data="traj.csv")
+        .replace("t_gate0 = { sd = 0.004 }\nt_gate1 = { sd = 0.004 }", "x = { sd = 1e-4 }")
+        .replace("[simulation]\n", "[simulation]\nn_save = 2001\n")
+    )
     (tmp_path / "b.toml").write_text(text)
     config = load_design(tmp_path / "b.toml")
     assert config.observations.n_conditions == 2
@@ -180,22 +182,33 @@ def test_trajectory_data_are_the_model_samples_interpolated(tmp_path):
 @pytest.mark.parametrize(
     "edit, expected",
     [
-        (lambda t: t.replace("[design.infer.Fc]", "[design.infer.Fcc]"),
-         "design.infer.Fcc: unknown parameter (did you mean 'Fc'?)"),
-        (lambda t: t.replace("median = 0.34e-6", "mean = 0.34e-6"),
-         "design.infer.C.mean: is not a key of dist = 'lognormal'"),
-        (lambda t: t.replace('dist = "lognormal"', 'dist = "lognorm"'),
-         "design.infer.C.dist: unknown value 'lognorm'"),
+        (
+            lambda t: t.replace("[design.infer.Fc]", "[design.infer.Fcc]"),
+            "design.infer.Fcc: unknown parameter (did you mean 'Fc'?)",
+        ),
+        (
+            lambda t: t.replace("median = 0.34e-6", "mean = 0.34e-6"),
+            "design.infer.C.mean: is not a key of dist = 'lognormal'",
+        ),
+        (
+            lambda t: t.replace('dist = "lognormal"', 'dist = "lognorm"'),
+            "design.infer.C.dist: unknown value 'lognorm'",
+        ),
         (lambda t: t.replace("chains = 2", "chains = 0"), "design.chains: must be at least 1"),
-        (lambda t: t.replace("t_gate1 = { sd = 0.004 }\n", ""),
-         "design.noise.t_gate1: is missing"),
-        (lambda t: t.replace('data = "data.csv"', 'data = "trajectory.csv"'),
-         "a column t needs a column x or v"),
+        (lambda t: t.replace("t_gate1 = { sd = 0.004 }\n", ""), "design.noise.t_gate1: is missing"),
+        (
+            lambda t: t.replace('data = "data.csv"', 'data = "trajectory.csv"'),
+            "a column t needs a column x or v",
+        ),
         (lambda t: t.replace('data = "data.csv"', 'data = "missing.csv"'), "file not found"),
-        (lambda t: t.replace("t_gate0 = { sd = 0.004 }", "t_gate0 = { sd = -1.0 }"),
-         "design.noise.t_gate0.sd: must be positive"),
-        (lambda t: t.replace("sd = 15.0", "sd = 15.0\nmode = 3.0"),
-         "design.infer.Fc.mode: is not a key of dist = 'truncnormal'"),
+        (
+            lambda t: t.replace("t_gate0 = { sd = 0.004 }", "t_gate0 = { sd = -1.0 }"),
+            "design.noise.t_gate0.sd: must be positive",
+        ),
+        (
+            lambda t: t.replace("sd = 15.0", "sd = 15.0\nmode = 3.0"),
+            "design.infer.Fc.mode: is not a key of dist = 'truncnormal'",
+        ),
     ],
 )
 def test_bad_bayes_input_exits_2(tmp_path, capsys, edit, expected):

@@ -252,7 +252,7 @@ def _noise(path, table: Any, columns: tuple[str, ...]) -> dict[str, tuple[str, f
         if not isinstance(spec, dict) or len(spec) != 1 or not {"sd", "sd_prior"} & set(spec):
             raise ConfigError(path, key, "must be { sd = VALUE } (fixed) or "
                               "{ sd_prior = SCALE } (half-normal, inferred)")  # fmt: skip
-        (kind, value), = spec.items()
+        ((kind, value),) = spec.items()
         value = number(path, f"{key}.{kind}", value)
         if not value > 0:
             raise ConfigError(path, f"{key}.{kind}", f"must be positive, got {value:g}")
@@ -330,8 +330,11 @@ def _csv_observations(path, data: str, settings: SolverSettings, priors) -> Obse
         if (t < 0).any() or (t > settings.t1).any():
             raise ConfigError(path, key, f"{file}: times t must lie in [0, t1 = "
                               f"{settings.t1:g}]")  # fmt: skip
-    rows = np.stack([numeric[c] for c in conditions], axis=1) if conditions else np.zeros(
-        (len(table), 0))
+    rows = (
+        np.stack([numeric[c] for c in conditions], axis=1)
+        if conditions
+        else np.zeros((len(table), 0))
+    )
     unique, condition_of_row = np.unique(rows, axis=0, return_inverse=True)
     columns = tuple(observed)
     column, condition, value, times = [], [], [], []
@@ -396,6 +399,7 @@ def log_prior_u(prior: Prior, u):
     """log p(θ(u)) + log |dθ/du|: the prior's density in the sampler's space (JAX)."""
     import jax
     import jax.numpy as jnp
+
     v = prior.values
     if prior.dist == "lognormal":  # θ = exp(u): u is normal
         return _normal_logpdf(u, math.log(v["median"]), v["sigma"])
@@ -409,8 +413,11 @@ def log_prior_u(prior: Prior, u):
         return log_jacobian - math.log(high - low)
     theta = to_theta(prior, u)
     if prior.dist == "truncnormal":
-        return (_normal_logpdf(theta, v["mean"], v["sd"]) - math.log(_truncation_mass(prior))
-                + log_jacobian)
+        return (
+            _normal_logpdf(theta, v["mean"], v["sd"])
+            - math.log(_truncation_mass(prior))
+            + log_jacobian
+        )
     # Triangular: piecewise linear on [low, high], peak at mode.
     a, c, b = v["low"], v["mode"], v["high"]
     left = jnp.log(jnp.maximum(2 * (theta - a), 1e-300)) - math.log((b - a) * max(c - a, 1e-300))
@@ -496,10 +503,10 @@ class Solves:
     every condition with a tangent per inferred parameter, compiled once per batch size.
 
     The sampler calls it through `jax.pure_callback`, so that the solve is compiled as a
-    program of its own: inlined, it was compiled once in each of the sampler's copies of
-    the log-density's gradient (the warmup's initial state and kernel, the draws' kernel),
-    and the sampler's program took 146 s to compile against 22 s for this one
-    (`benchmarks/bayes.py` prints both), which the persistent cache also keeps.
+    program of its own, once, and kept by the persistent cache: inlined, it is compiled
+    into each of the sampler's copies of the log-density's gradient (the warmup's initial
+    state and kernel, the draws' kernel), each as costly as this whole program
+    (docs/sensitivities.md, "Bayesian calibration", has the compile times).
     """
 
     def __init__(self, config: BayesConfig):
@@ -830,7 +837,7 @@ def _log_jacobian(config: BayesConfig, z: np.ndarray) -> np.ndarray:
             total += math.log(high - low) + s
             if kind == "logit_log":  # θ = exp(·): its log θ more
                 total += np.log(np.asarray(to_theta(prior, u)))
-    total += z[..., len(config.priors):].sum(axis=-1)
+    total += z[..., len(config.priors) :].sum(axis=-1)
     return total
 
 
