@@ -478,7 +478,8 @@ def optimise(problem: Problem) -> tuple[np.ndarray, list[dict], str]:
     result = minimize(lambda x: problem.evaluate(x)["f"], x0,
                       jac=lambda x: problem.evaluate(x)["df_dx"], method="SLSQP",
                       bounds=[(0.0, 1.0)] * len(x0), constraints=constraints, callback=record,
-                      options={"maxiter": config.max_iterations, "ftol": FTOL[config.objective.sense]})  # fmt: skip
+                      options={"maxiter": config.max_iterations,
+                               "ftol": FTOL[config.objective.sense]})  # fmt: skip
     # The best iterate seen: feasible first (smoothed constraints), then the objective.
     candidates = list(problem.cache.items())
     feasible = [(k, o) for k, o in candidates if problem.feasible(o)]
