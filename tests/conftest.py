@@ -56,3 +56,26 @@ def spread_batch(default_settings):
 @pytest.fixture(scope="session")
 def table1() -> Params:
     return Params()
+
+
+def bisect_plateau(m, C, Fc=None):
+    """The exact plateau of each member by bisection of the steady force balance
+    (m0 + m)·g = g(v) + σ2·v + A2·(A2·v/C)², in NumPy (no code of the project's solver or
+    steady state), Table 1 elsewhere: an independent oracle for sweeps of m, C and Fc."""
+    from lugre_jax.model.names import DEFAULTS as p
+
+    m = np.asarray(m, dtype=float)
+    Fc = p["Fc"] if Fc is None else np.asarray(Fc, dtype=float)
+    drive = (p["m0"] + m) * p["g"]
+    low, high = np.zeros_like(m), C / p["A2"] * np.sqrt(drive / p["A2"])
+    for _ in range(200):
+        v = 0.5 * (low + high)
+        r = (drive - Fc - (p["Fs"] - Fc) * np.exp(-((v / p["vs"]) ** p["n"]))
+             - p["sigma2"] * v - p["A2"] * (p["A2"] * v / C) ** 2)  # fmt: skip
+        low, high = np.where(r > 0, v, low), np.where(r > 0, high, v)
+    return 0.5 * (low + high)
+
+
+@pytest.fixture(scope="session")
+def plateau_oracle():
+    return bisect_plateau

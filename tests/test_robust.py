@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from lugre_jax import cli
-from lugre_jax.model.names import DEFAULTS
 from lugre_jax.studies import robust
 from lugre_jax.studies.design import load_design, run_design
 from lugre_jax.sweep import members
@@ -43,20 +42,7 @@ def _write(tmp_path: Path, text: str, name: str = "robust.toml") -> Path:
     return path
 
 
-def _plateau(m: np.ndarray, C: float) -> np.ndarray:
-    """The exact plateau of each load by bisection of the steady force balance (NumPy)."""
-    p = DEFAULTS
-    drive = (p["m0"] + m) * p["g"]
-    low, high = np.zeros_like(m), C / p["A2"] * np.sqrt(drive / p["A2"])
-    for _ in range(200):
-        v = 0.5 * (low + high)
-        r = (drive - p["Fc"] - (p["Fs"] - p["Fc"]) * np.exp(-((v / p["vs"]) ** p["n"]))
-             - p["sigma2"] * v - p["A2"] * (p["A2"] * v / C) ** 2)  # fmt: skip
-        low, high = np.where(r > 0, v, low), np.where(r > 0, high, v)
-    return 0.5 * (low + high)
-
-
-def test_closed_form_throttle_matches_the_steady_state(tmp_path):
+def test_closed_form_throttle_matches_the_steady_state(tmp_path, plateau_oracle):
     """Only m uncertain, only C chosen, mean(v_plateau) = 0.05: the C that the exact
     plateau of the same members gives (bisection on C)."""
     config = load_design(_write(tmp_path, CLOSED_FORM))
@@ -64,7 +50,7 @@ def test_closed_form_throttle_matches_the_steady_state(tmp_path):
     low, high = 2e-7, 5e-7
     for _ in range(100):
         mid = 0.5 * (low + high)
-        low, high = (mid, high) if _plateau(loads, mid).mean() < 0.05 else (low, mid)
+        low, high = (mid, high) if plateau_oracle(loads, mid).mean() < 0.05 else (low, mid)
     exact = 0.5 * (low + high)
     result = run_design(config, tmp_path / "out")
     assert result["status"] == "ok", result["note"]

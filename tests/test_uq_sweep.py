@@ -13,7 +13,6 @@ import scipy.stats as st
 from test_sweep import SMALL, _cli, _wait_for_parts
 
 from lugre_jax import cli
-from lugre_jax.model.names import DEFAULTS
 from lugre_jax.studies.report import write_report
 from lugre_jax.sweep import load_config, members, run_sweep
 from lugre_jax.sweep.executors import InProcess
@@ -68,25 +67,8 @@ def uncertain_sweep(tmp_path_factory):
                              plots=False)  # fmt: skip
 
 
-def _oracle_plateau(m, C, Fc):
-    """The plateau of each draw by bisection of the steady force balance (NumPy: no code of
-    the project's), Table 1 elsewhere: (m0 + m)·g = g(v) + σ2·v + A2·(A2·v/C)²."""
-    p = DEFAULTS
-    drive = (p["m0"] + m) * p["g"]
-
-    def residual(v):
-        stribeck = Fc + (p["Fs"] - Fc) * np.exp(-((v / p["vs"]) ** p["n"]))
-        return drive - stribeck - p["sigma2"] * v - p["A2"] * (p["A2"] * v / C) ** 2
-
-    low, high = np.zeros_like(m), C / p["A2"] * np.sqrt(drive / p["A2"])
-    for _ in range(200):
-        mid = 0.5 * (low + high)
-        positive = residual(mid) > 0
-        low, high = np.where(positive, mid, low), np.where(positive, high, mid)
-    return 0.5 * (low + high)
-
-
-def test_summary_and_spec_match_a_monte_carlo_of_the_exact_plateau(uncertain_sweep):
+def test_summary_and_spec_match_a_monte_carlo_of_the_exact_plateau(uncertain_sweep,
+                                                                  plateau_oracle):
     config, result = uncertain_sweep
     run = result.run
     assert run["status_counts"] == {"ok": 1024}
@@ -95,7 +77,7 @@ def test_summary_and_spec_match_a_monte_carlo_of_the_exact_plateau(uncertain_swe
     m = st.norm(80.0, 8.0).rvs(draws, random_state=rng)
     C = st.truncnorm(-2.0, 2.0, loc=3.4e-7, scale=0.3e-7).rvs(draws, random_state=rng)
     Fc = st.triang(c=16 / 30, loc=40.0, scale=30.0).rvs(draws, random_state=rng)
-    v = _oracle_plateau(m, C, Fc)
+    v = plateau_oracle(m, C, Fc)
     oracle = {"mean": v.mean(), "sd": v.std(ddof=1),
               **{f"p{round(100 * q):02d}": np.quantile(v, q) for q in (0.01, 0.05, 0.5, 0.95,
                                                                         0.99)}}  # fmt: skip
