@@ -52,12 +52,17 @@ def cmd_simulate(args) -> int:
         print(f"lugre-jax: warning: {warning}", file=sys.stderr)
     result = simulate(params, t1=args.t1, solver=args.solver, rtol=args.rtol, atol=args.atol,
                       friction=args.friction)  # fmt: skip
+    wrote = []
     if args.out:
         _write_trajectory_csv(result.trajectory, Path(args.out))
+        wrote.append(args.out)
     if args.plot:
         from . import plots
 
         plots.trajectory(result.trajectory, args.plot, title="lugre-jax simulate")
+        wrote.append(args.plot)
+    for path in wrote:  # on stderr under --json, whose stdout is the one JSON object
+        print(f"wrote {path}", file=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(json.dumps({k: _json_safe(v) for k, v in result.metrics.items()}))
     else:
@@ -126,11 +131,15 @@ def cmd_report(args) -> int:
         path, reason = damaged
         raise UsageError(f"{path}: {reason}; `lugre-jax sweep CONFIG --out {args.dir} "
                          "--resume` assembles the table again from its parts")  # fmt: skip
+    import time
+
+    started = time.time()
     try:
         path = write_report(args.dir)
     except FileNotFoundError as exc:
         raise UsageError(str(exc)) from None
-    print(f"wrote {path}")
+    written = sorted(f.name for f in path.parent.iterdir() if f.stat().st_mtime >= started - 1)
+    print(f"wrote {path.parent}/: " + ", ".join(written))
     return 0
 
 

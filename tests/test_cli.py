@@ -117,3 +117,14 @@ def test_command_exits_with_mains_code_and_flushed_output(tmp_path):
     refused = command("sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o"))
     assert refused.returncode == 2 and "file not found" in refused.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_simulate_says_what_it_wrote(tmp_path, capsys):
+    csv, png = tmp_path / "run.csv", tmp_path / "run.png"
+    assert cli.main(["simulate", "--t1", "0.5", "--out", str(csv), "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert f"wrote {csv}" in out and f"wrote {png}" in out
+    assert cli.main(["simulate", "--t1", "0.5", "--out", str(csv), "--json"]) == 0
+    captured = capsys.readouterr()
+    json.loads(captured.out)  # stdout stays one JSON object
+    assert f"wrote {csv}" in captured.err

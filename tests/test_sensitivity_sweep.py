@@ -183,3 +183,14 @@ def test_derivatives_of_an_undefined_metric_are_nan(tmp_path):
         assert np.isfinite(stroke[f"d_v_peak_d_{name}"])
         assert table.loc[:1, f"d_v_plateau_d_{name}"].notna().all()
     assert stroke["d_v_peak_d_m"] > 0  # a heavier load peaks faster
+
+
+def test_report_names_every_file_it_writes(global_sweep, capsys):
+    _, result = global_sweep
+    assert cli.main(["report", str(result.store.root)]) == 0
+    line = capsys.readouterr().out.strip()
+    report = result.store.root / "report"
+    assert line.startswith(f"wrote {report}/: ")
+    named = set(line.split(": ", 1)[1].split(", "))
+    assert {"report.md", "tornado_v_plateau.png", "sobol_v_plateau.png"} <= named
+    assert named <= {p.name for p in report.iterdir()}

@@ -246,6 +246,19 @@ def test_replace_starts_over_only_where_asked(reference_sweep, small_config, tmp
     assert (out / "notes.txt").exists() and (out / "manifest.json").exists()
 
 
+def test_replace_removes_the_report_of_the_sweep_it_replaces(reference_sweep, small_config,
+                                                             tmp_path):
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(reference_sweep.store.root, out)
+    (out / "report").mkdir()
+    (out / "report" / "report.md").write_text("the old sweep's report")
+    other = load_config(small_config.path, {"sweep.seed": 4})
+    run_sweep(other, out, replace=True, executor=InProcess(), progress=False, plots=False)
+    assert not (out / "report").exists() and (out / "results.parquet").exists()
+
+
 def test_a_directory_holds_one_running_sweep(reference_sweep, small_config, tmp_path):
     from lugre_jax.sweep.store import SweepStore
 

@@ -177,12 +177,13 @@ class SweepStore:
             raise StoreError(f"{self.root} exists and is not empty; choose another --out")
 
     def discard(self) -> None:
-        """Remove the sweep DIR holds (its table, parts, manifest, run.json), under the lock;
-        the figure folders are drawn again by the new sweep."""
+        """Remove the sweep DIR holds (its table, parts, manifest, run.json, and its report,
+        which describes that table), under the lock; `plots/` is drawn again by the new
+        sweep."""
         import shutil
 
         assert self._lock is not None, "discard needs the lock"
-        for path in self._own_files():
+        for path in (*self._own_files(), self.root / "report"):
             if path.is_dir():
                 shutil.rmtree(path)
             else:
