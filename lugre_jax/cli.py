@@ -37,12 +37,6 @@ def _params_from_sets(assignments: Sequence[str]):
     return Params.from_mapping(values)
 
 
-def _json_safe(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def cmd_simulate(args) -> int:
     from .model.friction import passivity_warning
     from .solver.member import simulate
@@ -64,7 +58,9 @@ def cmd_simulate(args) -> int:
     for path in wrote:  # on stderr under --json, whose stdout is the one JSON object
         print(f"wrote {path}", file=sys.stderr if args.json else sys.stdout)
     if args.json:
-        print(json.dumps({k: _json_safe(v) for k, v in result.metrics.items()}))
+        from .sweep.uncertainty import json_safe
+
+        print(json.dumps(json_safe(result.metrics)))
     else:
         width = max(map(len, result.metrics))
         for key, value in result.metrics.items():
@@ -106,7 +102,9 @@ def cmd_steady(args) -> int:
         return 1
     out.pop("converged")
     if args.json:  # z_plateau null: a friction model without bristle state
-        print(json.dumps({k: _json_safe(v) for k, v in out.items()}))
+        from .sweep.uncertainty import json_safe
+
+        print(json.dumps(json_safe(out)))
         return 0
     print(f"v_plateau   {out['v_plateau']:.9g} m/s")
     print(f"p2_plateau  {out['p2_plateau']:.9g} Pa")

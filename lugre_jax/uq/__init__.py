@@ -11,4 +11,5 @@ from .summary import STATS as STATS
 from .summary import describe as describe
 from .summary import probability as probability
 
-__all__ = ["make_distribution"]
+__all__ = ["CorrelationError", "DistributionError", "GaussianCopula", "STATS", "describe",
+           "make_distribution", "probability"]
