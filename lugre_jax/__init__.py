@@ -27,11 +27,12 @@ _PUBLIC = {
     "Status": "solver.status",
     "SteadyState": "model.steady",
     "steady_state": "model.steady",
+    "open_trajectories": "results",
 }
 
 __all__ = [  # noqa: RUF022 - grouped as in _PUBLIC
     "PARAM_NAMES", "ParameterError", "Params", "SimulationResult", "run_member", "simulate",
-    "SolverSettings", "Status", "SteadyState", "steady_state",
+    "SolverSettings", "Status", "SteadyState", "steady_state", "open_trajectories",
 ]  # fmt: skip
 assert sorted(__all__) == sorted(_PUBLIC)
 
@@ -46,6 +47,7 @@ def __dir__():
 if TYPE_CHECKING:
     from .model.params import PARAM_NAMES, ParameterError, Params
     from .model.steady import SteadyState, steady_state
+    from .results import open_trajectories
     from .solver.member import SimulationResult, run_member, simulate
     from .solver.settings import SolverSettings
     from .solver.status import Status

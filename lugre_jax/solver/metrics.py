@@ -190,16 +190,12 @@ def compute(
 
 def trajectory(raw: RawSolution, params: Params, structure: Structure) -> dict[str, jax.Array]:
     """The sampled trajectory with derived signals: t, x, v, a, z, p2, F, Q."""
-    model = friction.get(structure.friction)
-    x, v, z, p2 = raw.ys
-    _, dv, _, _ = cylinder.rates(raw.ys, params, model)
-    return {
-        "t": raw.ts,
-        "x": x,
-        "v": v,
-        "a": dv,
-        "z": z,
-        "p2": p2,
-        "F": model.force(v, z, params),
-        "Q": cylinder.flow(p2, params),
-    }
+    return {"t": raw.ts, **signals(raw.ys, params, friction.get(structure.friction))}
+
+
+def signals(ys, params: Params, model) -> dict[str, jax.Array]:
+    """x, v, a, z, p2, F, Q of the states `ys` = (x, v, z, p2) (arrays of one shape)."""
+    x, v, z, p2 = ys
+    _, dv, _, _ = cylinder.rates(ys, params, model)
+    return {"x": x, "v": v, "a": dv, "z": z, "p2": p2, "F": model.force(v, z, params),
+            "Q": cylinder.flow(p2, params)}  # fmt: skip

@@ -14,6 +14,7 @@ from equinox import internal as eqxi
 from ..model import cylinder, friction
 from ..model.params import ALL_NAMES, Params
 from . import metrics as metrics_mod
+from . import saveat as saveat_mod
 from .columns import metric_names
 from .settings import Numbers
 from .slots import (
@@ -132,6 +133,7 @@ def build(layout: Layout):
     width, lanes, max_steps = layout.width, min(layout.lanes, layout.width), structure.max_steps
     wanted = () if layout.sensitivity is None else layout.sensitivity[0]
     forward = layout.sensitivity is not None
+    saveat = layout.saveat
     track_tangents = any(m in NEED_TRACKS or m.startswith(("t_gate", "v_gate")) for m in wanted)
     history_tangents = any(m in NEED_HISTORY for m in wanted)
 
@@ -171,7 +173,7 @@ def build(layout: Layout):
 
     attempt_all = jax.vmap(attempt, in_axes=(0, 0, 0, 0, 0, 0, None))
 
-    def step(slots: Slots, p: Params, numbers: Numbers, t1_floor) -> Slots:
+    def step(slots: Slots, p: Params, numbers: Numbers, t1_floor, times) -> Slots:
         """One attempted step in every busy slot, and the online update of its metrics.
 
         Written for all slots at once (arrays of shape (W,) and (rows, W)): only diffrax's
@@ -180,6 +182,8 @@ def build(layout: Layout):
         t1 = numbers.t1
         clock, counts = slots.clock, slots.counts
         running = counts[PHASE] == RUNNING
+        if saveat is not None:  # a slot whose last step has grid times left waits for them
+            running = running & ~backlog(slots, times)
         t_prev, t_next = clock[T_PREV], clock[T_NEXT]
         keep, t_prev_new, t_next_new, inv, y1, state1, ends = attempt_all(
             t_prev, t_next, tuple(clock[INV]), tuple(slots.state[:4]),
@@ -265,6 +269,13 @@ def build(layout: Layout):
                                                 jnp.where(running, t_next_new, t_next)]),
                                      jnp.where(running, jnp.stack(inv), clock[INV])])  # fmt: skip
         new_flags = jnp.concatenate([jnp.atleast_2d(new_flags[name]) for name in flags.rows])
+        phase = jnp.where(ending, DONE, counts[PHASE])
+        saved = {}
+        if saveat is not None:
+            bounds = jax.lax.stop_gradient(jnp.stack([t_prev, t_next, t_point]))
+            step_rows = jnp.concatenate([bounds, ends.reshape(-1, width)])
+            pending = jnp.where(keep, step_rows, slots.pending)
+            saved = save_grid(pending, slots.cursor, slots.grid, phase != IDLE, times)
         return Slots(
             params=slots.params,
             clock=jax.lax.stop_gradient(new_clock),
@@ -272,11 +283,34 @@ def build(layout: Layout):
             last=jnp.where(keep, point, last),
             tracks=jnp.concatenate([new_tracks[name] for name in tracks.rows]),
             flags=jax.lax.stop_gradient(new_flags),
-            counts=jnp.stack([jnp.where(ending, DONE, counts[PHASE]), steps,
-                              accepted]).astype(jnp.int32),
+            counts=jnp.stack([phase, steps, accepted]).astype(jnp.int32),
             member=slots.member,
             history=slots.history.at[:, jnp.arange(width), column].set(recorded, mode="drop"),
+            **saved,
         )  # fmt: skip
+
+    def backlog(slots: Slots, times):
+        """The slots whose last accepted step still covers grid times not evaluated."""
+        n = times.shape[0]
+        cursor = slots.cursor
+        return (cursor < n) & (times[jnp.clip(cursor, 0, n - 1)] <= slots.pending[saveat_mod.BOUND])
+
+    def save_grid(pending, cursor, grid, active, times):
+        """The states at the next `per_iteration` grid times of each active slot that its
+        pending step covers, on the step's interpolant; the cursor moved past them."""
+        n, k = times.shape[0], saveat.per_iteration
+        index = cursor[None] + jnp.arange(k)[:, None]  # (k, W)
+        t_grid = times[jnp.clip(index, 0, n - 1)]
+        ok = active & (index < n) & (t_grid <= pending[saveat_mod.BOUND])
+        t0, t_end = pending[saveat_mod.T0], pending[saveat_mod.T1]
+        s = (t_grid - t0) / (t_end - t0)
+        coefficients = pending[saveat_mod.PENDING - 4 * len(saveat_mod.STATES):]
+        coefficients = coefficients.reshape(len(saveat_mod.STATES), 4, 1, width)
+        values = _interpolant(s, *(coefficients[:, j] for j in range(4)))  # (4, k, W)
+        column = jnp.broadcast_to(jnp.arange(width), index.shape)
+        grid = grid.at[:, jnp.where(ok, index, n), column].set(values, mode="drop")
+        cursor = (cursor + jnp.sum(ok, axis=0)).astype(jnp.int32)
+        return {"pending": pending, "cursor": cursor, "grid": grid}
 
     def finalize_lanes(slots: Slots, index, delta, numbers: Numbers):
         """The metrics of the ended members in the slots `index` (lanes: the last axis):
@@ -320,15 +354,28 @@ def build(layout: Layout):
         out["num_steps"] = counts[STEPS]
         return jnp.stack([jnp.asarray(out[name], dtype=jnp.float64) for name in out])
 
-    def finalize(slots: Slots, finished: Finished, delta, numbers: Numbers):
+    def trajectory_lanes(slots: Slots, index, delta):
+        """The saved variables on the grid of the members in the slots `index`."""
+        p = _params(slots.params[:, index], delta)
+        ys = tuple(slots.grid[:, :, index])  # each (G, lanes)
+        lane_p = jax.tree.map(lambda a: a[None], p)  # broadcast along the grid
+        signals = metrics_mod.signals(ys, lane_p, model)
+        return jnp.stack([signals[name] for name in saveat.variables])
+
+    def finalize(slots: Slots, finished: Finished, delta, numbers: Numbers, times):
         """Write up to `lanes` ended members to `finished`; their slots become idle."""
         done = slots.counts[PHASE] == DONE
+        if saveat is not None:
+            done = done & ~backlog(slots, times)
         (index,) = jnp.nonzero(done, size=lanes, fill_value=0)
         valid = jnp.arange(lanes) < jnp.sum(done)
         values = finalize_lanes(slots, index, delta, numbers)
         position = jnp.where(valid, finished.count + jnp.cumsum(valid) - 1,
                              finished.member.shape[0])  # fmt: skip
         freed = jnp.zeros(width, bool).at[index].max(valid)
+        if saveat is not None:
+            finished = finished._replace(trajectories=finished.trajectories.at[
+                :, :, position].set(trajectory_lanes(slots, index, delta), mode="drop"))
         finished = finished._replace(
             values=finished.values.at[:, position].set(values, mode="drop"),
             member=finished.member.at[position].set(slots.member[index], mode="drop"),
@@ -341,7 +388,7 @@ def build(layout: Layout):
     fresh_flags[flags["tail_max"]] = -np.inf
     fresh_flags[flags["tail_min"]] = np.inf
 
-    def load(slots: Slots, queue: Queue, prepared, loaded):
+    def load(slots: Slots, queue: Queue, prepared, loaded, times):
         """Fill the idle slots with the next members of the queue."""
         idle = slots.counts[PHASE] == IDLE
         index = loaded + jnp.cumsum(idle) - 1
@@ -362,10 +409,24 @@ def build(layout: Layout):
             counts=jnp.where(take, counts, slots.counts),
             member=jnp.where(take, queue.member[index], slots.member),
             history=slots.history,
+            **(fresh_saved(slots, take, times) if saveat is not None else {}),
         )
         return slots, loaded + jnp.sum(take)
 
-    def run(slots: Slots, queue: Queue, numbers: Numbers, drain, delta=None, values=None):
+    fresh_pending = np.zeros((saveat_mod.PENDING, 1))
+    fresh_pending[saveat_mod.T1] = 1.0  # a pending step [0, 1] ending at 0: rest, y0 = 0
+
+    def fresh_saved(slots: Slots, take, times):
+        """The trajectory fields of newly loaded slots: at rest, the grid's times at 0 set
+        (to the rest state, 0), the rest NaN until reached."""
+        at_rest = times <= 0.0
+        start = jnp.where(at_rest[None, :, None], 0.0, jnp.nan)
+        return {"pending": jnp.where(take, fresh_pending, slots.pending),
+                "cursor": jnp.where(take, jnp.sum(at_rest), slots.cursor).astype(jnp.int32),
+                "grid": jnp.where(take, start, slots.grid)}  # fmt: skip
+
+    def run(slots: Slots, queue: Queue, numbers: Numbers, drain, times=None, delta=None,
+            values=None, trajectories=None):  # fmt: skip
         delta = {} if delta is None else delta
         queue_p = _params(queue.params, delta)
         t_next, state = jax.vmap(prepare, in_axes=(0, None), out_axes=(0, 0))(queue_p, numbers)
@@ -376,10 +437,12 @@ def build(layout: Layout):
         size = queue.member.shape[0] + width
         if values is None:
             values = blank_values(layout)
+        if saveat is not None and trajectories is None:
+            trajectories = blank_trajectories(layout)
         finished = Finished(
             values=values, member=jnp.full(size, -1, jnp.int64),
             count=jnp.zeros((), jnp.int64), iterations=jnp.zeros((), jnp.int64),
-            member_steps=jnp.zeros((), jnp.int64),
+            member_steps=jnp.zeros((), jnp.int64), trajectories=trajectories,
         )  # fmt: skip
 
         def body(carry):
@@ -389,12 +452,12 @@ def build(layout: Layout):
                 slots, busy = carry
                 busy = busy + jnp.sum(slots.counts[PHASE] == RUNNING)
                 p = _params(slots.params, delta)
-                return step(slots, p, numbers, t1_floor), busy
+                return step(slots, p, numbers, t1_floor, times), busy
 
             slots, busy = jax.lax.fori_loop(0, layout.inner, inner,
                                             (slots, jnp.zeros((), jnp.int64)))  # fmt: skip
-            slots, finished = finalize(slots, finished, delta, numbers)
-            slots, loaded = load(slots, queue, prepared, loaded)
+            slots, finished = finalize(slots, finished, delta, numbers, times)
+            slots, loaded = load(slots, queue, prepared, loaded, times)
             finished = finished._replace(iterations=finished.iterations + layout.inner,
                                          member_steps=finished.member_steps + busy)  # fmt: skip
             return slots, finished, loaded
@@ -403,7 +466,7 @@ def build(layout: Layout):
             slots, _, loaded = carry
             return (loaded < queue.length) | (drain & jnp.any(slots.counts[PHASE] != IDLE))
 
-        slots, loaded = load(slots, queue, prepared, jnp.zeros((), jnp.int64))
+        slots, loaded = load(slots, queue, prepared, jnp.zeros((), jnp.int64), times)
         slots, finished, _ = jax.lax.while_loop(more, body, (slots, finished, loaded))
         return slots, finished
 
@@ -416,6 +479,13 @@ def blank_values(layout: Layout) -> jax.Array:
     return jnp.full((rows, layout.queue + layout.width), jnp.nan)
 
 
+def blank_trajectories(layout: Layout) -> jax.Array:
+    """`Finished.trajectories` before any member has finished: NaN."""
+    saveat = layout.saveat
+    return jnp.full((len(saveat.variables), saveat.n_times, layout.queue + layout.width),
+                    jnp.nan)  # fmt: skip
+
+
 def with_tangents(run, layout: Layout):
     """`run` with forward-mode derivatives of the requested metrics with respect to each
     member's own `wrt` parameters, pushed through the same loop (`jax.jvp`, batched over
@@ -424,8 +494,11 @@ def with_tangents(run, layout: Layout):
     it enters as the tangent of `delta`, so no slot carries the parameters' tangents.
 
     The slots' tangents (`zero_tangents` to start) are part of the state between calls.
-    Call it as `fn(slots, tangents, queue, numbers, drain)` → (slots, tangents, finished),
-    the derivative rows appended to `finished.values` (see `output_columns`).
+    Call it as `fn(slots, tangents, queue, numbers, drain[, times])` → (slots, tangents,
+    finished), the derivative rows appended to `finished.values` (see `output_columns`);
+    with saved trajectory sensitivities, `finished.trajectories` gets the derivatives of
+    the saved variables appended along its first axis, (1 + wrt) × variables rows
+    (`slots.trajectory_rows`).
     """
     metrics, wrt = layout.sensitivity
     names = metric_names(layout.structure) + ("status", "num_steps")
@@ -435,35 +508,47 @@ def with_tangents(run, layout: Layout):
     basis = {name: np.eye(len(wrt))[j] for j, name in enumerate(wrt)}
     origin = {name: np.zeros(()) for name in wrt}
     fields = differentiable_fields(layout)
+    saved_tangents = layout.saveat is not None and layout.saveat.sensitivities
 
-    def fn(slots: Slots, tangents, queue: Queue, numbers: Numbers, drain):
-        blank = blank_values(layout)
-
-        def primal(floats, values, delta):
-            state, finished = run(slots._replace(**floats), queue, numbers, drain, delta,
-                                  values)  # fmt: skip
-            out = {name: getattr(state, name) for name in fields}
-            return (out, finished.values[rows]), (state, finished)
-
-        def one_direction(state_tangent, values_tangent, direction):
-            floats = {name: getattr(slots, name) for name in fields}
-            _, (state_out, values_out), aux = jax.jvp(
-                primal, (floats, blank, origin), (state_tangent, values_tangent, direction),
-                has_aux=True,
-            )  # fmt: skip
-            return aux, state_out, values_out
-
-        # The finished members' values enter with a tangent already (zero, one per
+    def fn(slots: Slots, tangents, queue: Queue, numbers: Numbers, drain, times=None):
+        # The finished members' outputs enter with a tangent already (zero, one per
         # direction) rather than gaining one in the loop: JAX's fixed points over which
         # carries have tangents, and which are batched, then take one trace of the loop
         # body each instead of two (the trace of the four-parameter loop: 3.1 → 2.6-2.8 s).
-        zero = jnp.zeros((len(wrt), *blank.shape))
+        outputs = {"values": blank_values(layout)}
+        if saved_tangents:
+            outputs["trajectories"] = blank_trajectories(layout)
+
+        def primal(floats, blank, delta):
+            state, finished = run(slots._replace(**floats), queue, numbers, drain, times,
+                                  delta, blank["values"], blank.get("trajectories"))  # fmt: skip
+            out = {name: getattr(state, name) for name in fields}
+            differentiated = {"values": finished.values[rows]}
+            if saved_tangents:
+                differentiated["trajectories"] = finished.trajectories
+            return (out, differentiated), (state, finished)
+
+        def one_direction(state_tangent, outputs_tangent, direction):
+            floats = {name: getattr(slots, name) for name in fields}
+            _, (state_out, outputs_out), aux = jax.jvp(
+                primal, (floats, outputs, origin), (state_tangent, outputs_tangent, direction),
+                has_aux=True,
+            )  # fmt: skip
+            return aux, state_out, outputs_out
+
+        zero = jax.tree.map(lambda a: jnp.zeros((len(wrt), *a.shape)), outputs)
         one_each = jax.vmap(one_direction, out_axes=(None, 0, 0))
         aux, tangents, derivatives = one_each(tangents, zero, basis)
         state, finished = aux
         # (wrt, metrics, size) → rows in the order (metric, parameter) of `output_columns`.
-        derivatives = jnp.swapaxes(derivatives, 0, 1).reshape(len(rows) * len(wrt), -1)
-        values = jnp.concatenate([finished.values, derivatives])
-        return state, tangents, finished._replace(values=values)
+        values = jnp.swapaxes(derivatives["values"], 0, 1).reshape(len(rows) * len(wrt), -1)
+        finished = finished._replace(values=jnp.concatenate([finished.values, values]))
+        if saved_tangents:
+            # (wrt, variables, G, size) → rows in the order (variable, parameter).
+            d = jnp.swapaxes(derivatives["trajectories"], 0, 1)
+            d = d.reshape(-1, *d.shape[2:])
+            finished = finished._replace(
+                trajectories=jnp.concatenate([finished.trajectories, d]))
+        return state, tangents, finished
 
     return fn

@@ -44,6 +44,7 @@ import numpy as np
 
 from ..model.names import ALL_NAMES, DEFAULTS
 from .columns import derivative_name, metric_names
+from .saveat import PENDING, STATES, SaveAt
 from .settings import FUSED_SOLVERS, Structure
 
 if TYPE_CHECKING:
@@ -73,7 +74,8 @@ class Layout:
       most `width`; 32: at 256 slots more than 16 members often end within one round of
       `inner` steps, and the rest waited idle for the next, `benchmarks/engine_variants.py`);
     - `inner`: steps between two rounds of finalizing and refilling;
-    - `sensitivity`: None, or (metrics, wrt) for derivative columns (forward mode).
+    - `sensitivity`: None, or (metrics, wrt) for derivative columns (forward mode);
+    - `saveat`: None, or the trajectories saved on a time grid (`saveat.py`).
     """
 
     structure: Structure
@@ -82,6 +84,7 @@ class Layout:
     lanes: int = 32
     inner: int = 16
     sensitivity: tuple[tuple[str, ...], tuple[str, ...]] | None = None
+    saveat: SaveAt | None = None
 
 
 class RowBlocks:
@@ -121,6 +124,11 @@ class Slots(NamedTuple):
     counts: jax.Array  # (3, W) int32: phase, steps, accepted steps
     member: jax.Array  # (W,) int64: the member's id (-1: none)
     history: jax.Array  # (2, W, max_steps) float64: t and v of each accepted point
+    # With `Layout.saveat` (else None): the last accepted step (`saveat.PENDING` rows),
+    # the next grid time to evaluate, and the states (x, v, z, p2) at the grid times.
+    pending: jax.Array | None = None  # (PENDING, W) float64
+    cursor: jax.Array | None = None  # (W,) int32
+    grid: jax.Array | None = None  # (4, G, W) float64, NaN where not reached
 
 
 class Queue(NamedTuple):
@@ -139,6 +147,9 @@ class Finished(NamedTuple):
     count: jax.Array  # () int64
     iterations: jax.Array  # () int64: loop iterations (each a step of every slot)
     member_steps: jax.Array  # () int64: steps attempted by busy slots
+    # With `Layout.saveat`: (variables, G, Q + W) float64, the saved variables on the grid
+    # of the members in `member`'s order (their tangents come back beside it).
+    trajectories: jax.Array | None = None
 
 
 def output_columns(layout: Layout) -> tuple[str, ...]:
@@ -147,6 +158,17 @@ def output_columns(layout: Layout) -> tuple[str, ...]:
     if layout.sensitivity is not None:
         metrics, wrt = layout.sensitivity
         names += tuple(derivative_name(m, p) for m in metrics for p in wrt)
+    return names
+
+
+def trajectory_rows(layout: Layout) -> tuple[str, ...]:
+    """The rows of `Finished.trajectories`: the saved variables, then their derivatives
+    (named as the table's derivative columns, variable by variable)."""
+    saveat = layout.saveat
+    names = saveat.variables
+    if saveat.sensitivities:
+        names += tuple(derivative_name(v, p) for v in saveat.variables
+                       for p in layout.sensitivity[1])  # fmt: skip
     return names
 
 
@@ -186,7 +208,17 @@ def empty_slots(layout: Layout) -> Slots:
         counts=np.zeros((3, w), np.int32),
         member=np.full(w, -1, np.int64),
         history=np.zeros((2, w, structure.max_steps)),
+        **empty_saved(layout),
     )
+
+
+def empty_saved(layout: Layout) -> dict:
+    """The trajectory fields of idle slots (none without `layout.saveat`)."""
+    if layout.saveat is None:
+        return {}
+    w, g = layout.width, layout.saveat.n_times
+    return {"pending": np.zeros((PENDING, w)), "cursor": np.zeros(w, np.int32),
+            "grid": np.full((len(STATES), g, w), np.nan)}  # fmt: skip
 
 
 def make_queue(columns: dict[str, np.ndarray], member: np.ndarray, layout: Layout) -> Queue:
@@ -214,6 +246,8 @@ def differentiable_fields(layout: Layout) -> tuple[str, ...]:
         fields.append("tracks")
     if any(m in NEED_HISTORY for m in metrics):
         fields.append("history")
+    if layout.saveat is not None and layout.saveat.sensitivities:
+        fields += ["pending", "grid"]
     return tuple(fields)
 
 

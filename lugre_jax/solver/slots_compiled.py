@@ -15,8 +15,9 @@ _solvers: dict = {}
 def solver(layout: Layout):
     """The compiled loop of `layout`, once per process (and exported for the next one):
     `fn(slots, queue, numbers, drain)` → (slots, finished), or, with `layout.sensitivity`,
-    `fn(slots, tangents, queue, numbers, drain)` → (slots, tangents, finished). The numbers
-    (t1, tolerances, gate positions...) are inputs: one compile serves every value."""
+    `fn(slots, tangents, queue, numbers, drain)` → (slots, tangents, finished); with
+    `layout.saveat`, the grid's times come last. The numbers (t1, tolerances, gate
+    positions...) and the times are inputs: one compile serves every value."""
     if layout not in _solvers:
         from ..compiled import exported, register_namedtuples
 
@@ -33,6 +34,8 @@ def solver(layout: Layout):
         else:
             tangents = jax.tree.map(_spec, zero_tangents(empty, layout))
             example = (slots, tangents, queue, numbers.example(), drain)
+        if layout.saveat is not None:  # the grid's times, an input as the numbers are
+            example += (jax.ShapeDtypeStruct((layout.saveat.n_times,), jnp.float64),)
 
         def trace():  # only where the loop is not exported already
             from .slot_loop import build, with_tangents

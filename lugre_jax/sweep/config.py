@@ -27,7 +27,7 @@ ORDERS = ("cost", "none")
 BATCHING = ("slots", "chunks")
 
 _TABLES = ("sweep", "base", "params", "simulation", "execution", "sensitivity", "correlation",
-           "spec")
+           "spec", "output")
 _SWEEP_KEYS = ("method", "n", "seed", "file")
 _PARAM_KEYS = ("dist", "low", "high", "scale", "values", "count", "mean", "sd", "median",
                "sigma", "mode")  # fmt: skip
@@ -143,6 +143,8 @@ class SweepConfig:
     # Members added by `--extend`, in turn (the last `sum(extensions)` of `n`): a Latin
     # hypercube is not the start of a longer one, so each extension is a design of its own.
     extensions: tuple[int, ...] = ()
+    # `[output]`: trajectories saved on a time grid (`trajectories.Output`), or None.
+    output: Any = None
 
     def copula(self):
         """The Gaussian copula of `[correlation]`, or None for independent inputs."""
@@ -174,6 +176,8 @@ class SweepConfig:
             extra["spec"] = {s.metric: {"low": s.low, "high": s.high} for s in self.spec}
         if self.extensions:
             extra["extensions"] = list(self.extensions)
+        if self.output is not None:
+            extra["output"] = self.output.resolved()
         return {
             "sweep": {"method": self.method, "n": self.n, "seed": self.seed,
                       "file": self.table_file, "file_sha256": self.table_sha256},
@@ -570,6 +574,15 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
                               "inputs, and [correlation] makes them dependent: leave out global "
                               "(the report's rank correlations, swings and elasticities stay "
                               "meaningful) or the correlations")  # fmt: skip
+    execution = _execution(path, raw.get("execution", {}))
+    output = None
+    if "output" in raw:
+        from .trajectories import parse_output
+
+        output = parse_output(path, raw["output"], simulation.t1, sensitivity, seed)
+        if execution.batching != "slots":
+            raise ConfigError(path, "output", "trajectories are saved by batching = 'slots' "
+                              "(the default) only")  # fmt: skip
     return SweepConfig(
         path=str(path),
         method=method,
@@ -578,10 +591,11 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
         params=specs,
         base=base,
         simulation=simulation,
-        execution=_execution(path, raw.get("execution", {})),
+        execution=execution,
         table_file=table_file,
         table_sha256=table_sha,
         sensitivity=sensitivity,
         correlation=correlation,
         spec=_spec(path, raw.get("spec"), simulation),
+        output=output,
     )

@@ -20,7 +20,7 @@ import numpy as np
 from ..solver.status import Status
 from . import extend as extend_mod
 from . import queue as queue_mod
-from . import sampling, uncertainty
+from . import sampling, trajectories, uncertainty
 from .assemble import assemble, set_aside_damaged
 from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
 from .executors import IN_FLIGHT, Executor, InProcess
@@ -48,8 +48,10 @@ class SweepResult:
     store: SweepStore
 
 
-def session_spec(config: SweepConfig, *, retry: bool = False) -> SessionSpec:
-    """What the workers need to solve `config`'s members (or its second pass)."""
+def session_spec(config: SweepConfig, *, retry: bool = False,
+                 saved: np.ndarray | None = None) -> SessionSpec:  # fmt: skip
+    """What the workers need to solve `config`'s members (or its second pass); `saved`:
+    the ids of the members whose trajectories `[output]` saves (None: all)."""
     ex, sens = config.execution, config.sensitivity
     settings = config.simulation
     width, segment = (ex.width, ex.segment) if ex.batching == "slots" else (ex.chunk_size,
@@ -57,6 +59,13 @@ def session_spec(config: SweepConfig, *, retry: bool = False) -> SessionSpec:
     if retry:
         settings = dataclasses.replace(settings, max_steps=ex.retry_max_steps)
         width, segment = RETRY_WIDTH, RETRY_SEGMENT
+    output = None
+    if config.output is not None:
+        out = config.output
+        wrt = 0 if sens is None else len(sens.wrt)
+        segment = min(segment, trajectories.segment_limit(out, wrt, width))
+        output = (out.times, out.variables, out.sensitivities,
+                  None if saved is None else tuple(int(m) for m in saved))  # fmt: skip
     return SessionSpec(
         settings=settings,
         base=tuple(sorted(config.base.items())),
@@ -64,6 +73,7 @@ def session_spec(config: SweepConfig, *, retry: bool = False) -> SessionSpec:
         batching=ex.batching,
         width=width,
         segment=segment,
+        output=output,
     )
 
 
@@ -100,10 +110,17 @@ class _Stats:
         return self.slot_steps / self.member_steps if self.member_steps else None
 
 
-def _save(store: SweepStore, pass_name: str, rows: Rows) -> None:
+def _save(store: SweepStore, pass_name: str, rows: Rows, times=None) -> None:
     columns = {"member": rows.columns["member"], **rows.values,
                **{k: v for k, v in rows.columns.items() if k != "member"}}  # fmt: skip
-    store.write_part(pass_name, columns)  # WriteFailed where the disk refuses it
+    before = None
+    if rows.trajectories is not None and len(rows.trajectories["member"]):
+        data = {k: v for k, v in rows.trajectories.items() if k != "member"}
+        # The part's trajectories first: a part on disk always has its trajectories.
+        before = lambda part: trajectories.write(  # noqa: E731
+            store.root / trajectories.DIRECTORY / part.name,
+            rows.trajectories["member"], times, data)
+    store.write_part(pass_name, columns, before=before)  # WriteFailed where the disk refuses
 
 
 def _preload(plots: bool) -> None:
@@ -123,10 +140,11 @@ def _preload(plots: bool) -> None:
 
 
 def _solve_pass(executor, spec, segments, store, pass_name, bar, stats) -> None:
+    times = None if spec.output is None else np.asarray(spec.output[0])
     for rows in executor.run(spec, segments):
         stats.add(rows)
         if len(rows):
-            _save(store, pass_name, rows)
+            _save(store, pass_name, rows, times)
             bar.update(len(rows))
 
 
@@ -207,7 +225,8 @@ def run_sweep(
     else:
         discard = store.check(before.sha256(), sampling.count(before), resume=True)
     own_executor = executor is None
-    spec = session_spec(config)
+    saved = None if config.output is None else config.output.saved(members, config.path)
+    spec = session_spec(config, saved=saved)
     # Started now: the workers import JAX and load the compiled solve while this process
     # generates and checks the members.
     if own_executor:
@@ -228,6 +247,7 @@ def run_sweep(
         store.create({"config_sha256": sha, "members": members, "config": config.resolved()})
         for line in set_aside_damaged(store, config, members):  # solved again below
             print(f"lugre-jax: warning: {line}", file=sys.stderr)
+        trajectories.drop_orphans(store.root)  # their members are not done: solved again
         done = store.done(members)
         already = int(done.sum())
         base = config.base_values()
@@ -254,7 +274,7 @@ def run_sweep(
             stuck = _stuck(store, config, members)
             retried = int(stuck.sum())
             if retried:
-                retry_spec = session_spec(config, retry=True)
+                retry_spec = session_spec(config, retry=True, saved=saved)
                 segments = queue_mod.segments(sampling.blocks(config), base,
                                               retry_spec.segment, order="none",
                                               skip=~stuck)  # fmt: skip

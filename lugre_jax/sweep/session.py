@@ -35,7 +35,9 @@ class SessionSpec:
     - `sensitivity`: None, or (metrics, wrt) for derivative columns;
     - `batching`: "slots" (continuous) or "chunks"; `width`: the slots of the loop, or
       the members of a chunk; `segment`: the most members handed over in one call;
-      `lanes`: the slots finalized at once (`slots.Layout`).
+      `lanes`: the slots finalized at once (`slots.Layout`);
+    - `output`: None, or the trajectories to save: (grid times, variables, whether
+      their sensitivities, the saved members' ids or None for all).
     """
 
     settings: SolverSettings
@@ -45,6 +47,17 @@ class SessionSpec:
     width: int = 256
     segment: int = 2048
     lanes: int = Layout.lanes
+    output: tuple | None = None
+
+    def saveat(self):
+        """The slot loop's `SaveAt` for `output` (None without)."""
+        if self.output is None:
+            return None
+        from ..solver.saveat import SaveAt, per_iteration
+
+        times, variables, sensitivities, _ = self.output
+        return SaveAt(variables, len(times), per_iteration(times, self.settings.dt_max),
+                      sensitivities)  # fmt: skip
 
     def base_values(self) -> dict[str, float]:
         return {**DEFAULTS, **dict(self.base)}
@@ -61,6 +74,9 @@ class Rows:
     # The varied parameters of these members, aligned with `columns` (filled in by the
     # executor, which knows the segments it handed out).
     values: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    # The saved trajectories among them: "member" (ids), then each saved variable and
+    # derivative as a (members, grid times) array; None where none are saved.
+    trajectories: dict[str, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.columns["member"])
@@ -77,8 +93,11 @@ class Rows:
         parts = [p for p in parts if len(p)] or parts[:1]
         columns = {k: np.concatenate([p.columns[k] for p in parts]) for k in parts[0].columns}
         values = {k: np.concatenate([p.values[k] for p in parts]) for k in parts[0].values}
+        saved = [p.trajectories for p in parts if p.trajectories is not None]
+        trajectories = ({k: np.concatenate([t[k] for t in saved]) for k in saved[0]}
+                        if saved else None)  # fmt: skip
         return Rows(columns, sum(p.seconds for p in parts), sum(p.slot_steps for p in parts),
-                    sum(p.member_steps for p in parts), values)  # fmt: skip
+                    sum(p.member_steps for p in parts), values, trajectories)  # fmt: skip
 
 
 def full_columns(spec: SessionSpec, values: dict[str, np.ndarray], count: int):
@@ -122,6 +141,20 @@ def _undefined_as_nan(spec: SessionSpec, columns: dict[str, np.ndarray]) -> dict
     return columns
 
 
+def _undefined_as_nan_trajectories(out: dict[str, np.ndarray], spec: SessionSpec) -> dict:
+    """A derivative at a time the member never reached is NaN, as its value is."""
+    if spec.sensitivity is None:
+        return out
+    from ..solver.columns import derivative_name
+
+    for variable in spec.output[1]:
+        for p in spec.sensitivity[1]:
+            name = derivative_name(variable, p)
+            if name in out:
+                out[name] = np.where(np.isnan(out[variable]), np.nan, out[name])
+    return out
+
+
 def _typed(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The table's dtypes: settled bool, status int8, num_steps int64, the rest float64."""
     out = {}
@@ -152,7 +185,8 @@ class Session:
             from ..solver import slots, slots_compiled
 
             self.layout = slots.Layout(structure, width=spec.width, queue=spec.segment,
-                                       lanes=spec.lanes, sensitivity=spec.sensitivity)  # fmt: skip
+                                       lanes=spec.lanes, sensitivity=spec.sensitivity,
+                                       saveat=spec.saveat())  # fmt: skip
             self.solve_fn = slots_compiled.solver(self.layout)
             self.columns = slots.output_columns(self.layout)
             self.slots = slots.empty_slots(self.layout)
@@ -191,11 +225,13 @@ class Session:
         from ..solver import slots
 
         queue = slots.make_queue(columns, member, self.layout)
+        times = () if self.spec.output is None else (np.asarray(self.spec.output[0]),)
         if self.spec.sensitivity is None:
-            self.slots, finished = self.solve_fn(self.slots, queue, self.numbers, drain)
+            self.slots, finished = self.solve_fn(self.slots, queue, self.numbers, drain,
+                                                 *times)  # fmt: skip
         else:
             self.slots, self.tangents, finished = self.solve_fn(
-                self.slots, self.tangents, queue, self.numbers, drain
+                self.slots, self.tangents, queue, self.numbers, drain, *times
             )
         # Fetched whole and cut here: a slice of a device array by the count would be an
         # XLA computation of a new shape, compiled at (nearly) every call.
@@ -208,7 +244,27 @@ class Session:
         out.update(zip(self.columns, values, strict=True))
         return Rows(_typed(_undefined_as_nan(self.spec, out)),
                     slot_steps=int(iterations) * self.spec.width,
-                    member_steps=int(member_steps))  # fmt: skip
+                    member_steps=int(member_steps),
+                    trajectories=self._trajectories(finished, ids))  # fmt: skip
+
+    def _trajectories(self, finished, ids: np.ndarray) -> dict[str, np.ndarray] | None:
+        """The saved members' trajectories of a call (those `output` names, or all)."""
+        if self.spec.output is None:
+            return None
+        import jax
+
+        from ..solver import slots
+
+        saved = self.spec.output[3]
+        keep = np.ones(len(ids), bool) if saved is None else np.isin(ids, saved)
+        (where,) = np.nonzero(keep)
+        # Indexed on the host (a view of the CPU buffer, copying only the saved columns):
+        # indexed on the device, each new count would be a new XLA computation to compile.
+        data = np.asarray(jax.device_get(finished.trajectories))[:, :, where]
+        out = {"member": ids[where]}
+        for name, rows in zip(slots.trajectory_rows(self.layout), data, strict=True):
+            out[name] = rows.T  # (members, times)
+        return _undefined_as_nan_trajectories(out, self.spec)
 
     def _chunks(self, columns, member) -> Rows:
         import jax

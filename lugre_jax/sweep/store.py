@@ -14,7 +14,9 @@ Layout of DIR:
 - at the end, `results.parquet` (one row per member, in member order) or, for a table
   too large for one file in memory, `results/`: a partitioned parquet dataset that
   pandas, pyarrow and Dask read as one table (`pd.read_parquet("DIR/results")`);
-- `run.json`, `plots/`, `global_sensitivity.json` (when asked for).
+- `run.json`, `plots/`, `global_sensitivity.json` (when asked for);
+- `trajectories/`: the saved trajectories, where `[output]` asks for them (one file per
+  part, of the same name: `trajectories.py`).
 
 Parts are written with pyarrow directly: this process needs neither pandas nor JAX until
 the table is assembled.
@@ -119,6 +121,7 @@ class SweepStore:
         self.run_path = self.root / "run.json"
         self.global_path = self.root / GLOBAL_SENSITIVITY
         self.plots_dir = self.root / "plots"
+        self.trajectories_dir = self.root / "trajectories"  # `trajectories.py`
         self.lock_path = self.root / ".lock"
         self._lock = None
         self._counts: dict[str, int] = {}
@@ -163,7 +166,7 @@ class SweepStore:
     def _own_files(self) -> tuple[Path, ...]:
         """What a sweep writes in DIR besides the figure folders and the lock."""
         return (self.manifest_path, self.parts_dir, self.results_path, self.dataset_dir,
-                self.run_path, self.global_path)  # fmt: skip
+                self.run_path, self.global_path, self.trajectories_dir)  # fmt: skip
 
     def _check_only_own_files(self, own: tuple[Path, ...] | None = None) -> None:
         """Refuse a DIR that holds anything but a sweep's own files (`own`), its figure
@@ -267,7 +270,9 @@ class SweepStore:
                 return path, reason
         return None
 
-    def write_part(self, pass_name: str, columns: dict[str, np.ndarray]) -> Path:
+    def write_part(self, pass_name: str, columns: dict[str, np.ndarray], before=None) -> Path:
+        """Write a part; `before(path)`, if given, writes what must be on disk whenever
+        the part is (its trajectories), first."""
         if pass_name not in self._counts:
             self._counts[pass_name] = len(self.part_files(pass_name))
         while True:  # numbered after the parts of an earlier (interrupted) run
@@ -275,6 +280,8 @@ class SweepStore:
             self._counts[pass_name] += 1
             if not path.exists():
                 break
+        if before is not None:
+            before(path)
         write_table(path, columns)
         return path
 
