@@ -231,6 +231,10 @@ def cmd_sweep(args) -> int:
     finally:
         if executor is not None:
             executor.close()
+    if not args.no_plots and config.output is not None:
+        from .studies import fan_charts
+
+        fan_charts.draw(result.store.root, result.store.plots_dir)
     _report_sweep(result, args)
     return 0
 

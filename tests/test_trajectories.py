@@ -145,9 +145,10 @@ def test_sensitivities_against_finite_differences(swept):
     for name in ("m", "C"):
         theta = float(getattr(params, name))
         h = 1e-4 * theta
+        # Tight tolerances (the same compiled solve as above: they are numbers).
         runs = [lj.simulate(params.replace(**{name: theta + s * h}), t1=T1, n_save=201,
-                            solver="FusedKvaerno4", max_steps=20_000, rtol=1e-10, atol=1e-10)
-                for s in (1, -1)]  # fmt: skip
+                            rtol=1e-9, atol=1e-9, **SOLVE) for s in (1, -1)]  # fmt: skip
+        assert all(run.metrics["status"] == "ok" for run in runs)
         fd = (runs[0].trajectory["v"] - runs[1].trajectory["v"]) / (2 * h)
         saved = ds[f"d_v_d_{name}"].sel(member=member).values
         assert np.abs(saved - fd).max() <= 2e-3 * np.abs(fd).max(), name

@@ -11,6 +11,7 @@ import pandas as pd
 from .. import plots
 from ..solver.columns import elasticity_name
 from ..sweep.store import GLOBAL_SENSITIVITY
+from . import fan_charts
 
 SUMMARY_METRICS = ("v_plateau", "v_peak", "p2_peak", "t_settle")
 
@@ -193,6 +194,7 @@ def write_report(sweep_dir: str | Path) -> Path:
                 _markdown_table(frame),
                 "",
             ]
+    lines += fan_charts.report_section(root, out)
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -48,10 +48,8 @@ class SweepResult:
     store: SweepStore
 
 
-def session_spec(config: SweepConfig, *, retry: bool = False,
-                 saved: np.ndarray | None = None) -> SessionSpec:  # fmt: skip
-    """What the workers need to solve `config`'s members (or its second pass); `saved`:
-    the ids of the members whose trajectories `[output]` saves (None: all)."""
+def session_spec(config: SweepConfig, *, retry: bool = False) -> SessionSpec:
+    """What the workers need to solve `config`'s members (or its second pass)."""
     ex, sens = config.execution, config.sensitivity
     settings = config.simulation
     width, segment = (ex.width, ex.segment) if ex.batching == "slots" else (ex.chunk_size,
@@ -64,6 +62,7 @@ def session_spec(config: SweepConfig, *, retry: bool = False,
         out = config.output
         wrt = 0 if sens is None else len(sens.wrt)
         segment = min(segment, trajectories.segment_limit(out, wrt, width))
+        saved = out.saved(sampling.count(config), config.path)  # None: all
         output = (out.times, out.variables, out.sensitivities,
                   None if saved is None else tuple(int(m) for m in saved))  # fmt: skip
     return SessionSpec(
@@ -225,8 +224,7 @@ def run_sweep(
     else:
         discard = store.check(before.sha256(), sampling.count(before), resume=True)
     own_executor = executor is None
-    saved = None if config.output is None else config.output.saved(members, config.path)
-    spec = session_spec(config, saved=saved)
+    spec = session_spec(config)  # refuses [output] members the sweep does not have
     # Started now: the workers import JAX and load the compiled solve while this process
     # generates and checks the members.
     if own_executor:
@@ -274,7 +272,7 @@ def run_sweep(
             stuck = _stuck(store, config, members)
             retried = int(stuck.sum())
             if retried:
-                retry_spec = session_spec(config, retry=True, saved=saved)
+                retry_spec = session_spec(config, retry=True)
                 segments = queue_mod.segments(sampling.blocks(config), base,
                                               retry_spec.segment, order="none",
                                               skip=~stuck)  # fmt: skip

@@ -1,0 +1,184 @@
+"""Saved trajectories as engineers read ensembles: fan charts of each variable over time
+(the median, the 25-75 % and 5-95 % bands over the saved members), the elasticities of v
+over time, and the members of lowest and highest v_plateau.
+
+Quantiles at a time are over the members still running then (a member that reached the
+end of the stroke has no value after it): the chart says how many ran to the end.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..solver.columns import derivative_name
+from ..solver.saveat import UNITS
+
+BANDS = (0.05, 0.25, 0.5, 0.75, 0.95)
+LABELS = {"x": "travel x", "v": "velocity v", "a": "acceleration a", "z": "bristle deflection z",
+          "p2": "rod-chamber pressure p2", "F": "friction force F", "Q": "flow Q"}  # fmt: skip
+# People read pressure in bar (the parquet keeps Pa).
+SHOWN = {"p2": (1e-5, "bar")}
+# An elasticity (θ/v)·∂v/∂θ is shown where |v| is at least this fraction of its largest
+# median: near rest (t → 0) v → 0 and the quotient means nothing.
+ELASTICITY_FLOOR = 0.02
+
+
+def _bands(values) -> np.ndarray:
+    """(5, t) quantiles over members (axis 0), ignoring the members that had ended."""
+    values = np.asarray(values, dtype=np.float64)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: NaN bands
+            return np.nanquantile(values, BANDS, axis=0)
+
+
+def _fan(ax, t, q, color="C0", label=""):
+    ax.fill_between(t, q[0], q[4], color=color, alpha=0.18, lw=0, label="5-95 %")
+    ax.fill_between(t, q[1], q[3], color=color, alpha=0.38, lw=0, label="25-75 %")
+    ax.plot(t, q[2], color=color, lw=1.4, label=label or "median")
+
+
+def fan_charts(ds, out: Path) -> list[Path]:
+    """One fan chart per saved variable: `fan_<variable>.png` in `out`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = ds["t"].values
+    running = np.isfinite(ds["v"].values if "v" in ds else ds[list(ds.data_vars)[0]].values)
+    count = running.shape[0]
+    to_end = int(running[:, -1].sum())
+    paths = []
+    for name in [v for v in ("x", "v", "a", "z", "p2", "F", "Q") if v in ds.data_vars]:
+        factor, unit = SHOWN.get(name, (1.0, UNITS[name]))
+        q = _bands(ds[name].values) * factor
+        fig, ax = plt.subplots(figsize=(7, 4))
+        _fan(ax, t, q)
+        ax.set_xlabel("time t [s]")
+        ax.set_ylabel(f"{LABELS[name]} [{unit}]")
+        ax.set_title(f"{LABELS[name]}: {count} members"
+                     + (f" ({to_end} ran to t1)" if to_end < count else ""))  # fmt: skip
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+        paths.append(_save(fig, out / f"fan_{name}.png"))
+    return paths
+
+
+def elasticity_chart(ds, wrt, out: Path) -> Path | None:
+    """(θ/v)·∂v(t)/∂θ of each parameter over time (median and bands): `elasticity_v.png`."""
+    if "v" not in ds or not all(derivative_name("v", p) in ds for p in wrt):
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t, v = ds["t"].values, ds["v"].values
+    floor = ELASTICITY_FLOOR * np.nanmax(np.abs(np.nanmedian(v, axis=0)))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for i, p in enumerate(wrt):
+        theta = ds[p].values[:, None] if p in ds.coords else _base(ds, p)
+        with np.errstate(all="ignore"):
+            e = np.where(np.abs(v) >= floor, theta * ds[derivative_name("v", p)].values / v,
+                         np.nan)  # fmt: skip
+        q = _bands(e)
+        color = f"C{i}"
+        ax.fill_between(t, q[1], q[3], color=color, alpha=0.3, lw=0)
+        ax.plot(t, q[2], color=color, lw=1.4, label=p)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("elasticity (θ/v)·∂v/∂θ")
+    ax.set_title("when each parameter matters: median, 25-75 % of members")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    return _save(fig, out / "elasticity_v.png")
+
+
+def _base(ds, name: str) -> float:
+    """A parameter not varied: its value shared by every member (the dataset's attrs)."""
+    return float(ds.attrs.get("base", {}).get(name, np.nan))
+
+
+def extreme_members(ds, table, out: Path) -> list[Path]:
+    """The saved members of lowest and highest v_plateau, each drawn alone."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plateau = table.set_index("member")["v_plateau"].reindex(ds["member"].values).to_numpy()
+    if not np.isfinite(plateau).any():
+        return []
+    names = [v for v in ("v", "p2", "F", "x", "a", "z", "Q") if v in ds.data_vars][:4]
+    paths = []
+    for tag, index in (("lowest", int(np.nanargmin(plateau))),
+                       ("highest", int(np.nanargmax(plateau)))):  # fmt: skip
+        member = int(ds["member"].values[index])
+        one = ds.sel(member=member)
+        fig, axes = plt.subplots(len(names), 1, figsize=(7, 2.2 * len(names)), sharex=True)
+        for ax, name in zip(np.atleast_1d(axes), names, strict=True):
+            factor, unit = SHOWN.get(name, (1.0, UNITS[name]))
+            ax.plot(one["t"].values, one[name].values * factor, lw=1.1)
+            ax.set_ylabel(f"{name} [{unit}]")
+            ax.grid(alpha=0.3)
+        np.atleast_1d(axes)[-1].set_xlabel("time t [s]")
+        fig.suptitle(f"member {member}, {tag} v_plateau ({plateau[index]:.4g} m/s)")
+        paths.append(_save(fig, out / f"member_{tag}_v_plateau.png"))
+    return paths
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def draw(root: str | Path, out: str | Path) -> list[Path]:
+    """Every trajectory figure of the sweep in `root` into `out` (none without saved
+    trajectories)."""
+    import pandas as pd
+
+    from ..results import open_trajectories
+
+    root, out = Path(root), Path(out)
+    if not (root / "trajectories").is_dir():
+        return []
+    ds = open_trajectories(root).load()
+    paths = fan_charts(ds, out)
+    import json
+
+    config = json.loads((root / "run.json").read_text())["config"]
+    sens = config.get("sensitivity")
+    if sens and config.get("output", {}).get("sensitivities"):
+        from ..model.names import DEFAULTS
+
+        ds.attrs["base"] = {**DEFAULTS, **config.get("base", {})}
+        chart = elasticity_chart(ds, sens["wrt"], out)
+        paths += [chart] if chart else []
+    results = root / "results.parquet"
+    if results.exists():
+        table = pd.read_parquet(results, columns=["member", "v_plateau"])
+        paths += extreme_members(ds, table, out)
+    return paths
+
+
+def report_section(root: str | Path, out: str | Path) -> list[str]:
+    """The report's trajectory section (Markdown lines), its figures drawn into `out`."""
+    paths = draw(root, out)
+    if not paths:
+        return []
+    lines = ["## Trajectories", "",
+             "Median and 25-75 % / 5-95 % bands over the saved members at each time "
+             "(`lj.open_trajectories(DIR)` opens them as an xarray Dataset).", ""]  # fmt: skip
+    for path in paths:
+        lines += [f"![{path.stem}]({path.name})", ""]
+    return lines
