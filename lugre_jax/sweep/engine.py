@@ -48,8 +48,10 @@ class SweepResult:
     store: SweepStore
 
 
-def session_spec(config: SweepConfig, *, retry: bool = False) -> SessionSpec:
-    """What the workers need to solve `config`'s members (or its second pass)."""
+def session_spec(config: SweepConfig, *, retry: bool = False,
+                 trajectories_saved: bool = True) -> SessionSpec:  # fmt: skip
+    """What the workers need to solve `config`'s members (or its second pass);
+    `trajectories_saved=False`: the members whose trajectories `[output]` does not save."""
     ex, sens = config.execution, config.sensitivity
     settings = config.simulation
     width, segment = (ex.width, ex.segment) if ex.batching == "slots" else (ex.chunk_size,
@@ -58,7 +60,7 @@ def session_spec(config: SweepConfig, *, retry: bool = False) -> SessionSpec:
         settings = dataclasses.replace(settings, max_steps=ex.retry_max_steps)
         width, segment = RETRY_WIDTH, RETRY_SEGMENT
     output = None
-    if config.output is not None:
+    if config.output is not None and trajectories_saved:
         out = config.output
         wrt = 0 if sens is None else len(sens.wrt)
         segment = min(segment, trajectories.segment_limit(out, wrt, width))
@@ -256,12 +258,12 @@ def run_sweep(
         setup_seconds = solve_started - t0
         retried = 0
         try:
-            blocks = sampling.blocks(config)
-            segments = queue_mod.segments(blocks, base, spec.segment,
-                                          order=config.execution.order, skip=done,
-                                          total=members - already,
-                                          **_segment_sizes(executor, spec))  # fmt: skip
-            _solve_pass(executor, spec, segments, store, "main", bar, stats)
+            for part_spec, skip in _main_passes(config, spec, done):
+                segments = queue_mod.segments(sampling.blocks(config), base, part_spec.segment,
+                                              order=config.execution.order, skip=skip,
+                                              total=int((~skip).sum()),
+                                              **_segment_sizes(executor, part_spec))  # fmt: skip
+                _solve_pass(executor, part_spec, segments, store, "main", bar, stats)
             # The wait for workers that were still starting is start-up, not solve.
             dealt = getattr(executor, "first_dealt", None)
             if dealt is not None and dealt > solve_started:
@@ -354,6 +356,19 @@ def run_sweep(
         return SweepResult(table, run, store)
     finally:
         store.release()
+
+
+def _main_passes(config: SweepConfig, spec: SessionSpec, done: np.ndarray):
+    """(spec, skip) of each part of the first pass. Where `[output]` saves a subset, its
+    members run in a loop that saves them and the others in the plain loop: saving costs
+    every slot of a loop its work (a grid evaluation per iteration), saved or not."""
+    saved = None if spec.output is None else spec.output[3]
+    if saved is None:
+        return [(spec, done)]
+    mask = np.zeros(len(done), bool)
+    mask[np.asarray(saved, np.int64)] = True
+    return [(spec, done | ~mask),
+            (session_spec(config, trajectories_saved=False), done | mask)]
 
 
 def _segment_sizes(executor, spec: SessionSpec) -> dict[str, int]:
