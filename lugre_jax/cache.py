@@ -34,6 +34,7 @@ import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
+from .errors import InputError
 from .runtime import cache_dir
 
 MAX_VARIABLE = "LUGRE_JAX_CACHE_MAX"
@@ -54,13 +55,13 @@ OLDER = "older"  # exports named before versions were (of a source version long 
 
 def parse_size(text: str) -> int | None:
     """`LUGRE_JAX_CACHE_MAX`'s value in bytes: `2G`, `500M`, `1.5GB`, `1000000` (powers of
-    1000), `none` for no bound. Raises ValueError, naming the variable."""
+    1000), `none` for no bound. Raises `InputError`, naming the variable."""
     value = text.strip().lower()
     if value in ("none", "unlimited"):
         return None
     match = re.fullmatch(r"(\d+(?:\.\d*)?)\s*([kmgt]?)b?", value)
     if not match:
-        raise ValueError(f"{MAX_VARIABLE}: '{text}' is not a size (e.g. 2G, 500M, 1000000, "
+        raise InputError(f"{MAX_VARIABLE}: '{text}' is not a size (e.g. 2G, 500M, 1000000, "
                          "none)")  # fmt: skip
     return int(float(match[1]) * _UNITS[match[2]])
 

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import __version__
+from .errors import UsageError
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1
@@ -24,10 +25,6 @@ EXIT_FAILED = 1
 # equinox reads EQX_ON_ERROR once, at import, so it is set before anything imports it.
 _SOLVER_ENVIRONMENT = {"simulate", "steady", "sweep", "bench", "design", "reproduce",
                        "compare", "classic"}  # fmt: skip
-
-
-class UsageError(Exception):
-    """Bad input: reported as one line on stderr with exit code 2."""
 
 
 def _params_from_sets(assignments: Sequence[str]):
@@ -554,16 +551,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _usage_errors() -> tuple[type[BaseException], ...]:
-    """Errors reported as one line with exit code 2 (imported only when one is raised)."""
-    from .model.names import ParameterError
-    from .sweep.dask_local import SchedulerError  # does not import distributed
-    from .sweep.size import SizeError
-    from .sweep.store import StoreError
-
-    return (UsageError, ParameterError, ValueError, StoreError, SizeError, SchedulerError)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
@@ -595,17 +582,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"lugre-jax: error: {exc}; the finished members are saved: fix it and "
                   "run again with --resume", file=sys.stderr)  # fmt: skip
             return EXIT_FAILED
-        if isinstance(exc, _usage_errors()):
+        if isinstance(exc, UsageError):  # the user's mistake: every project exception
             print(f"lugre-jax: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
-        raise
+        # Anything else is a bug, whatever its type (a ValueError too): its traceback.
+        import traceback
+
+        traceback.print_exc()
+        print(f"lugre-jax: internal error ({type(exc).__name__}): a bug in lugre-jax "
+              f"{__version__}, not in your input; please report it with the traceback "
+              "above and the command that gave it", file=sys.stderr)  # fmt: skip
+        return EXIT_FAILED
 
 
 def run(argv: Sequence[str] | None = None) -> None:
     """The `lugre-jax` command: `main`, then exit at once. Everything is written by then;
     the interpreter's teardown of the modules loaded (pandas, pyarrow and matplotlib in a
-    sweep, JAX in `simulate`) would take another 0.2-0.5 s. An exception that `main` lets
-    through exits the usual way, with its traceback."""
+    sweep, JAX in `simulate`) would take another 0.2-0.5 s. `main` has printed a bug's
+    traceback by then (exit code 1)."""
     code = main(argv)
     try:
         sys.stdout.flush()

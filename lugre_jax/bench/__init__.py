@@ -22,6 +22,7 @@ import json
 import os
 from pathlib import Path
 
+from ..errors import InputError
 from .members import T1, four_param_members
 
 __all__ = ["SECTIONS", "T1", "four_param_members", "render", "run_bench"]
@@ -39,7 +40,7 @@ def run_bench(out_dir: str | Path, *, quick: bool = False, readme: str | Path | 
     sections = SECTIONS if sections is None else sections
     unknown = set(sections) - set(SECTIONS)
     if unknown:
-        raise ValueError(f"unknown bench sections {sorted(unknown)}; choose from {SECTIONS}")
+        raise InputError(f"unknown bench sections {sorted(unknown)}; choose from {SECTIONS}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "bench.json"

@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from ..errors import InputError
+
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 
 
@@ -155,7 +157,7 @@ def update_readme(readme: str | Path, result: dict) -> None:
     path = Path(readme)
     text = path.read_text()
     if BEGIN not in text or END not in text:
-        raise ValueError(f"{path} has no '{BEGIN}' ... '{END}' block to regenerate")
+        raise InputError(f"{path} has no '{BEGIN}' ... '{END}' block to regenerate")
     block = f"{BEGIN}\n{headline(result)}{END}"
     path.write_text(re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda _: block, text,
                            flags=re.S))  # fmt: skip

@@ -37,6 +37,7 @@ import numpy as np
 import optimistix as optx
 
 from .. import plots
+from ..errors import InputError
 from ..model.friction import FrictionParams, LuGre, stribeck
 from ..solver.linsolve import SmallInverse
 
@@ -65,7 +66,7 @@ def _require(name: str) -> None:
     if name not in EXPERIMENTS:
         close = difflib.get_close_matches(name, EXPERIMENTS, n=1, cutoff=0.4)
         hint = f" (did you mean '{close[0]}'?)" if close else ""
-        raise ValueError(f"unknown experiment '{name}'{hint}; known: {', '.join(EXPERIMENTS)}")
+        raise InputError(f"unknown experiment '{name}'{hint}; known: {', '.join(EXPERIMENTS)}")
 
 
 # --- the two vector fields and their solves -----------------------------------------------
@@ -88,7 +89,7 @@ def make_drive(
     """A `Drive` from (time, force) knots, padded to `N_KNOTS` by holding the last force."""
     times = [t for t, _ in knots]
     if len(knots) < 2 or len(knots) > N_KNOTS or np.any(np.diff(times) <= 0):
-        raise ValueError(f"need 2 to {N_KNOTS} knots with increasing times, got {knots}")
+        raise InputError(f"need 2 to {N_KNOTS} knots with increasing times, got {knots}")
     pad = N_KNOTS - len(knots)
     t_last, f_last = knots[-1]
     knots_t = np.array(times + [t_last + 1.0 + i for i in range(pad)])
@@ -275,7 +276,7 @@ def breakaway_run(
     Returns samples: t, x, v, F, z, F_applied. Raises `RuntimeError` if the solver fails.
     """
     if not rate > 0:
-        raise ValueError(f"rate must be positive, got {rate}")
+        raise InputError(f"rate must be positive, got {rate}")
     t1 = force_end / rate
     drive = make_drive(knots=((0.0, 0.0), (t1, force_end)))
     zs = params.Fs / params.sigma0
@@ -298,7 +299,7 @@ def lag_loop(
     period: t, v = v_prescribed, x (= ∫v dt, m), F, z. Raises `RuntimeError` on solver failure.
     """
     if not omega > 0:
-        raise ValueError(f"omega must be positive, got {omega}")
+        raise InputError(f"omega must be positive, got {omega}")
     ts, z, ok, steps = _solve_lag(
         params, *(jnp.asarray(a, dtype=float) for a in (omega, v_mean, v_amp, periods)), n_save
     )
@@ -457,7 +458,7 @@ def _breakaway_rows(t: np.ndarray, t_break: float) -> np.ndarray:
 def run(name: str, out_dir) -> dict:
     """Run experiment `name` (one of `EXPERIMENTS`) and write `out_dir/NAME.{csv,png,json}`.
 
-    Returns the summary (also in the JSON file). Raises `ValueError` for an unknown name.
+    Returns the summary (also in the JSON file). Raises `InputError` for an unknown name.
     """
     _require(name)
     out_dir = Path(out_dir)

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .names import FRICTION_MODELS, check_choice
+from .names import FRICTION_MODELS, ParameterError, check_choice
 
 
 class HasFrictionParams(Protocol):
@@ -64,15 +64,15 @@ class FrictionParams(eqx.Module):
         a = {name: np.asarray(x, dtype=float) for name, x in zip(_FIELDS, values, strict=True)}
         for name, value in a.items():
             if not np.all(np.isfinite(value)):
-                raise ValueError(f"{name} must be finite, got {value}")
+                raise ParameterError(f"{name} must be finite, got {value}")
         for name in ("sigma0", "Fc", "vs", "n", "v_reg"):
             if not np.all(a[name] > 0):
-                raise ValueError(f"{name} must be positive, got {a[name]}")
+                raise ParameterError(f"{name} must be positive, got {a[name]}")
         for name in ("sigma1", "sigma2"):
             if not np.all(a[name] >= 0):
-                raise ValueError(f"{name} must be non-negative, got {a[name]}")
+                raise ParameterError(f"{name} must be non-negative, got {a[name]}")
         if not np.all(a["Fc"] <= a["Fs"]):
-            raise ValueError(f"Fc must not exceed Fs, got Fc = {a['Fc']}, Fs = {a['Fs']}")
+            raise ParameterError(f"Fc must not exceed Fs, got Fc = {a['Fc']}, Fs = {a['Fs']}")
 
 
 _FIELDS = ("sigma0", "sigma1", "sigma2", "Fs", "Fc", "vs", "n", "v_reg")
@@ -221,7 +221,7 @@ MODELS: dict[str, FrictionModel] = {
 def get(name: str) -> FrictionModel:
     """The model registered as `name`.
 
-    Raises `ValueError` for an unknown name, suggesting the closest known one.
+    Raises `InputError` for an unknown name, suggesting the closest known one.
     """
     return MODELS[check_choice(name, FRICTION_MODELS, "friction model")]
 

@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
+
 # Public names, in the order of the issue tracker's contract. They are the API, the CLI
 # `--set` names, the config keys and the result columns.
 PARAM_NAMES: tuple[str, ...] = (
@@ -62,15 +64,15 @@ FRICTION_MODELS: tuple[str, ...] = ("coulomb", "stribeck", "dahl", "lugre")
 
 
 def check_choice(value: str, choices: tuple[str, ...], what: str) -> str:
-    """`value` if it is one of `choices`, else ValueError suggesting the closest one."""
+    """`value` if it is one of `choices`, else `InputError` suggesting the closest one."""
     if value in choices:
         return value
     close = difflib.get_close_matches(str(value).lower(), list(choices), n=1, cutoff=0.4)
     hint = f" (did you mean '{close[0]}'?)" if close else ""
-    raise ValueError(f"unknown {what} '{value}'{hint}; known: {', '.join(choices)}")
+    raise InputError(f"unknown {what} '{value}'{hint}; known: {', '.join(choices)}")
 
 
-class ParameterError(ValueError):
+class ParameterError(InputError):
     """Bad parameter input: an unknown name or a non-physical value."""
 
 

@@ -13,6 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ..errors import InputError
 from .params import Params
 
 
@@ -34,7 +35,7 @@ def sliding_friction(v, p: Params, friction: str = "lugre"):
         return _stribeck_exact(v, p) + p.sigma2 * v
     if friction in ("coulomb", "dahl"):  # Dahl settles to σ0·z = Fc
         return p.Fc + p.sigma2 * v
-    raise ValueError(f"no steady state for friction model '{friction}'")
+    raise InputError(f"no steady state for friction model '{friction}'")
 
 
 def bristle_deflection(v, p: Params, friction: str = "lugre"):

@@ -51,6 +51,8 @@ from collections.abc import Mapping
 import casadi as ca
 import numpy as np
 
+from ..errors import InputError
+
 # The parameter contract, in the order of the integrator's `p` vector.
 NAMES: tuple[str, ...] = (
     "m", "m0", "C", "E", "sigma0", "sigma1", "sigma2",
@@ -141,17 +143,17 @@ def build_integrator(t1: float, rtol: float, atol: float) -> ca.Function:
 def _parameter_matrix(members: Mapping[str, np.ndarray]) -> np.ndarray:
     """Members as an (N, len(NAMES)) float array, defaults filling the unspecified columns.
 
-    Raises `ValueError` for an unknown name, a non-1-D array or arrays of unequal length.
+    Raises `InputError` for an unknown name, a non-1-D array or arrays of unequal length.
     """
     unknown = sorted(set(members) - set(NAMES))
     if unknown:
-        raise ValueError(f"unknown parameters {unknown}; known: {', '.join(NAMES)}")
+        raise InputError(f"unknown parameters {unknown}; known: {', '.join(NAMES)}")
     columns = {name: np.asarray(values, dtype=float) for name, values in members.items()}
     if not columns:
-        raise ValueError("members must name at least one parameter (to give their number N)")
+        raise InputError("members must name at least one parameter (to give their number N)")
     lengths = {name: col.shape for name, col in columns.items()}
     if any(len(shape) != 1 for shape in lengths.values()) or len(set(lengths.values())) != 1:
-        raise ValueError(f"member arrays must be 1-D and of equal length, got shapes {lengths}")
+        raise InputError(f"member arrays must be 1-D and of equal length, got shapes {lengths}")
     (n_members,) = next(iter(lengths.values()))
     defaults = default_params()
     matrix = np.empty((n_members, len(NAMES)))
@@ -201,7 +203,7 @@ def solve_members(
     **Returns:** length-N arrays `v_end` (m/s), `x_end` (m) and `p2_end` (Pa) at `t1`; `ok`
     (False, with NaN values, where CVODES failed); `num_steps` (CVODES steps, -1 on failure).
 
-    **Raises:** `ValueError` for malformed `members`, before any work.
+    **Raises:** `InputError` for malformed `members`, before any work.
     """
     return _solve_matrix(_parameter_matrix(members), t1, rtol, atol)
 
@@ -281,7 +283,7 @@ def build_sensitivity(t1: float, rtol: float, atol: float, wrt: tuple[str, ...])
     """
     unknown = sorted(set(wrt) - set(NAMES))
     if unknown or not wrt:
-        raise ValueError(f"wrt must name parameters among {', '.join(NAMES)}, got {wrt}")
+        raise InputError(f"wrt must name parameters among {', '.join(NAMES)}, got {wrt}")
     integrator = build_integrator(t1, rtol, atol)
     p = ca.MX.sym("p", len(NAMES))
     w = ca.MX.sym("w", len(wrt))
@@ -370,7 +372,7 @@ def solve_members_sensitivity(
     with sensitivities, -1 on failure or where CasADi gives no statistics) and `d_v_end`,
     shape (N, len(wrt)): dv(t1)/dθ in physical units, column k for `wrt[k]`.
 
-    **Raises:** `ValueError` for malformed `members` or an unknown name in `wrt`.
+    **Raises:** `InputError` for malformed `members` or an unknown name in `wrt`.
     """
     wrt = tuple(wrt)
     build_sensitivity(t1, rtol, atol, wrt)  # checks wrt before any work

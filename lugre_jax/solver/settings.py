@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..errors import InputError
 from ..model.names import FRICTION_MODELS, check_choice
 
 FUSED_SOLVERS = ("FusedKvaerno3", "FusedKvaerno4", "FusedKvaerno5")  # `fused.py`
@@ -72,35 +73,35 @@ class SolverSettings:
 
     def __post_init__(self):
         if self.solver not in SOLVER_NAMES:
-            raise ValueError(
+            raise InputError(
                 f"solver must be one of {', '.join(SOLVER_NAMES)}, got '{self.solver}'"
             )
         if not self.t1 > 0:
-            raise ValueError(f"t1 must be positive, got {self.t1}")
+            raise InputError(f"t1 must be positive, got {self.t1}")
         if not (0 < self.rtol < 1 and 0 < self.atol < 1):
-            raise ValueError(f"rtol and atol must lie in (0, 1), got {self.rtol}, {self.atol}")
+            raise InputError(f"rtol and atol must lie in (0, 1), got {self.rtol}, {self.atol}")
         if self.max_steps < 1 or self.n_save < 0 or self.n_save == 1:
-            raise ValueError("max_steps must be >= 1, and n_save 0 or >= 2")
+            raise InputError("max_steps must be >= 1, and n_save 0 or >= 2")
         if not self.dt_max > 0:
-            raise ValueError(f"dt_max must be positive, got {self.dt_max}")
+            raise InputError(f"dt_max must be positive, got {self.dt_max}")
         if not 0 < self.stop_fraction < 1:
-            raise ValueError(f"stop_fraction must lie in (0, 1), got {self.stop_fraction}")
+            raise InputError(f"stop_fraction must lie in (0, 1), got {self.stop_fraction}")
         for upper, lower in self.gates:
             # A gate at 0 is where every run starts: it is never crossed.
             if not 0 < upper < lower:
-                raise ValueError(f"gate pair ({upper}, {lower}) must satisfy 0 < upper < lower")
+                raise InputError(f"gate pair ({upper}, {lower}) must satisfy 0 < upper < lower")
         check_choice(self.friction, FRICTION_MODELS, "friction model")
         # Gates as tuples of floats, however given (lists from a config, numpy values).
         object.__setattr__(self, "gates", tuple((float(a), float(b)) for a, b in self.gates))
         if self.linear_solver not in LINEAR_SOLVER_NAMES:
-            raise ValueError(
+            raise InputError(
                 f"linear_solver must be one of {', '.join(LINEAR_SOLVER_NAMES)}, "
                 f"got '{self.linear_solver}'"
             )
         if self.adjoint not in ("recursive", "forward"):
-            raise ValueError(f"adjoint must be 'recursive' or 'forward', got '{self.adjoint}'")
+            raise InputError(f"adjoint must be 'recursive' or 'forward', got '{self.adjoint}'")
         if self.kappa is not None and not 0 < self.kappa < 1:
-            raise ValueError(f"kappa must lie in (0, 1), got {self.kappa}")
+            raise InputError(f"kappa must lie in (0, 1), got {self.kappa}")
 
     def structure(self) -> Structure:
         """What a compiled solve depends on: part of every cache key."""

@@ -15,6 +15,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from ..errors import InputError
 from ..model.names import ALL_NAMES, DEFAULTS, FRICTION_MODELS, SIGNS, physical_problems, suggest
 from ..solver.columns import DERIVED_METRICS, NOT_DIFFERENTIABLE, metric_names
 from ..solver.settings import SOLVER_NAMES, SolverSettings
@@ -46,7 +47,7 @@ RETRY_WIDTH = 16  # slots of the second pass (members out of steps): few members
 RETRY_SEGMENT = 256
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A bad sweep config: the message names the file and the key."""
 
     def __init__(self, path: Path | str, key: str, message: str):

@@ -28,6 +28,7 @@ import signal
 import subprocess
 import sys
 
+from ..errors import UsageError
 from ..runtime import worker_environment
 
 _REMOTE = re.compile(r"(?P<scheme>tcp|tls)://(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\[\]]+)"
@@ -36,7 +37,7 @@ _LOCAL = re.compile(r"local:(?P<workers>\d+)")
 POLL = 0.05  # s: how often the zygote looks for a dead worker (the time to replace one)
 
 
-class SchedulerError(Exception):
+class SchedulerError(UsageError):
     """The Dask scheduler is malformed, unreachable, has no workers, or was lost mid-run."""
 
 

@@ -14,6 +14,7 @@ import os
 import shutil
 from pathlib import Path
 
+from ..errors import UsageError
 from ..solver.columns import derivative_name, metric_names
 from .config import RETRY_WIDTH, SweepConfig
 from .sampling import WHOLE_DESIGN_LIMIT
@@ -24,7 +25,7 @@ SINGLE_FILE_SHARE = 0.125  # of the available memory, for one table (pandas sort
 SINGLE_FILE_OVERHEAD = 4  # bytes in memory per byte of table while it is assembled
 
 
-class SizeError(Exception):
+class SizeError(UsageError):
     """The sweep cannot run on this machine as planned (exit code 2)."""
 
 

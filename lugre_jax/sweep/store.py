@@ -33,13 +33,14 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import UsageError
 from ..runtime import atomic_path, write_atomic
 
 PASSES = ("main", "retry")  # a member's row from a later pass replaces its earlier one
 GLOBAL_SENSITIVITY = "global_sensitivity.json"  # Sobol/Morris indices, where asked for
 
 
-class StoreError(Exception):
+class StoreError(UsageError):
     """The output directory cannot be used as asked (exit code 2)."""
 
 

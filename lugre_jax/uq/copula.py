@@ -16,8 +16,10 @@ import math
 
 import numpy as np
 
+from ..errors import InputError
 
-class CorrelationError(ValueError):
+
+class CorrelationError(InputError):
     """The correlations cannot form a copula (the message says why)."""
 
 

@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from ..errors import InputError
+
 # Probability a distribution may put on non-physical values before it is refused: a
 # normal load mass with sd comparable to its mean puts mass on m < 0.
 NONPHYSICAL_TOLERANCE = 1e-9
@@ -188,7 +190,7 @@ class Triangular:
 Marginal = Uniform | Normal | LogNormal | TruncNormal | Triangular
 
 
-class DistributionError(ValueError):
+class DistributionError(InputError):
     """A distribution's keys or values are not valid: `key` names the offending key."""
 
     def __init__(self, key: str, message: str):
