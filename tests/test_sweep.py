@@ -520,7 +520,7 @@ def test_members_are_generated_block_by_block_as_at_once(small_config):
 
 def _children(pid: int) -> list[int]:
     """The live child processes of `pid` (from /proc)."""
-    from lugre_jax.sweep.workers import parent_pid
+    from lugre_jax.sweep.processes import parent_pid
 
     return [int(e.name) for e in Path("/proc").iterdir()
             if e.name.isdigit() and parent_pid(int(e.name)) == pid]  # fmt: skip

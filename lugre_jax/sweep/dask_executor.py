@@ -17,7 +17,6 @@ import uuid
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 from distributed import Client, KilledWorker, LocalCluster, Security, WorkerPlugin, as_completed
 from distributed.core import rpc
 
@@ -266,22 +265,19 @@ class DaskExecutor:
         worker: `session.solve_segment`); yield their rows as they complete.
 
         At most `IN_FLIGHT_PER_THREAD` tasks per worker thread are outstanding, so the
-        client holds a bounded part of a sweep of any size. A segment whose worker died
-        under it (Dask's `KilledWorker`) is a suspect, but so is every task that shared
-        that worker: suspects are solved again once nothing else runs, one at a time, and
-        one that still kills its worker alone is halved, down to the member, which then
-        gets status `solver_failed`.
+        client holds a bounded part of a sweep of any size. A task that fails is the
+        failure policy's (`executors.Recovery`), as in the other executors: one whose solve
+        raised is solved again; one whose worker died under it (Dask's `KilledWorker`,
+        once the scheduler has rerun it `allowed-failures` times) is solved alone, once
+        nothing else runs, and halved down to the member that still fails alone.
         """
-        import collections
-
-        from .executors import failed
+        from .executors import Recovery
         from .session import solve_segment
 
         token = uuid.uuid4().hex  # keys unique per call: sweeps may share a scheduler
-        source = iter(segments)
+        recovery = Recovery(spec, segments)
         counter = 0
-        waiting: dict[str, tuple[Any, bool]] = {}  # key → (segment, solved alone)
-        suspects: collections.deque = collections.deque()
+        waiting: set[str] = set()
         completed = as_completed(loop=self.client.loop)
         threads = max(1, sum(w["nthreads"] for w in self.client.scheduler_info(
             n_workers=-1)["workers"].values()))  # fmt: skip
@@ -290,40 +286,35 @@ class DaskExecutor:
             nonlocal counter
             key = f"segment-{counter}-{token}"
             counter += 1
-            waiting[key] = (segment, alone)
+            recovery.give(key, segment, alone=alone)
+            waiting.add(key)
             # In the order of the queue, most expensive first: Dask would otherwise run the
-            # newest task that a worker holds first (seen: the cheapest segment first).
+            # newest task that a worker holds first (the cheapest segment, of a cost order).
             completed.add(self.client.submit(solve_segment, spec, segment, pure=False,
                                              key=key, priority=-counter))  # fmt: skip
 
         def refill():
-            if suspects:  # one at a time, once the others are done
-                if not waiting:
-                    submit(suspects.popleft(), alone=True)
-                return
             while len(waiting) < IN_FLIGHT_PER_THREAD * threads:
-                segment = next(source, None)
-                if segment is None:
-                    return
+                if (segment := recovery.next()) is None:
+                    break
                 submit(segment)
+            if not waiting and (segment := recovery.next_alone()) is not None:
+                submit(segment, alone=True)  # one at a time, once nothing else runs
 
         refill()
         try:
             for future in completed:
-                segment, alone = waiting.pop(future.key)
+                waiting.discard(future.key)
                 try:
-                    rows = self._result(future, future.key)
+                    rows = recovery.returned(future.key, self._result(future, future.key))
                 except ChunkLostError:
-                    if not alone:
-                        suspects.append(segment)
-                    elif len(segment) == 1:
-                        yield failed(spec, segment)
-                    else:
-                        half = np.arange(len(segment)) < len(segment) // 2
-                        suspects.extendleft([segment.take(~half), segment.take(half)])
-                    refill()
-                    continue
-                yield rows
+                    rows = recovery.lost(future.key, retried=True)
+                except SchedulerError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - the task's own: the policy's
+                    rows = recovery.lost(future.key, error=f"{type(exc).__name__}: {exc}")
+                if rows is not None:
+                    yield rows
                 refill()
         finally:
             if waiting and not self._closed:
@@ -342,7 +333,7 @@ class DaskExecutor:
                 raise ChunkLostError(
                     f"task {name}: every Dask worker that ran it died ({exc})"
                 ) from exc
-        return future.result()  # a task's own exception is raised here, with its traceback
+        return future.result()  # a task's own exception is raised here
 
     def describe(self) -> dict[str, Any]:
         if self._closed:  # what the cluster was when it was closed

@@ -6,8 +6,7 @@ and ~0.5 s more to close. Here the scheduler runs in the sweep's process (a `Loc
 with no workers of its own, `dask_executor.py`), and one zygote process, started first
 thing so that its imports overlap the sweep's own import of distributed, imports
 distributed and JAX once and forks N single-threaded `distributed.Worker`s from there
-(as `workers.py` forks the pool's). Forking is safe because nothing has started a
-thread yet: JAX starts its backend at the first computation, in each worker.
+(`processes.zygote_main`, as the pool's are).
 
 The zygote also stands in for Dask's nannies: a worker that dies (SIGKILL, the OOM killer)
 is forked again, up to `MAX_RESPAWNS` times, while the scheduler reruns the tasks it held
@@ -23,18 +22,16 @@ from __future__ import annotations
 import json
 import os
 import re
-import select
-import signal
 import subprocess
 import sys
 
 from ..errors import UsageError
 from ..runtime import worker_environment
+from .processes import MAX_RESPAWNS, core_of, die_with_parent, pin_to, zygote_main
 
 _REMOTE = re.compile(r"(?P<scheme>tcp|tls)://(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\[\]]+)"
                      r":(?P<port>\d{1,5})")  # fmt: skip
 _LOCAL = re.compile(r"local:(?P<workers>\d+)")
-POLL = 0.05  # s: how often the zygote looks for a dead worker (the time to replace one)
 
 
 class SchedulerError(UsageError):
@@ -162,8 +159,6 @@ def _serve(address: str, name: str, cpu: int | None) -> None:
 
     from distributed import Worker
 
-    from .workers import die_with_parent, pin_to
-
     logging.getLogger("distributed").setLevel(logging.WARNING)  # as LocalCluster's workers
     die_with_parent()
     pin_to(cpu)
@@ -176,62 +171,25 @@ def _serve(address: str, name: str, cpu: int | None) -> None:
     asyncio.run(serve())
 
 
-def zygote_main(workers: int) -> None:
-    """Import distributed and what a worker needs, read the scheduler's address from
-    stdin, fork `workers` workers (one core each where there are enough), replace each
-    that dies, and kill them all at the end of stdin."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the sweep's to handle
-    from .workers import MAX_RESPAWNS, core_of, die_with_parent, preload
+def fork_workers(workers: int) -> None:
+    """The zygote of `local:N`: imports distributed and what a worker needs, reads the
+    scheduler's address from stdin, forks `workers` workers (one core each where there
+    are enough), replaces each that dies, and kills them all at the end of stdin."""
 
-    die_with_parent()
-    import distributed  # noqa: F401
+    def prepare():
+        import distributed  # noqa: F401
 
-    preload()
-    stdin = sys.stdin.fileno()
-    address = sys.stdin.readline().strip()
-    if not address:
-        os._exit(0)
-    children: dict[int, int] = {}  # pid → slot (its core)
-    forked = 0
+        from .session import preload
 
-    def fork(slot: int) -> None:
-        nonlocal forked
-        name = f"local-{forked}"
-        forked += 1
-        pid = os.fork()
-        if pid == 0:
-            try:
-                _serve(address, name, core_of(slot, workers))
-            finally:
-                os._exit(0)
-        children[pid] = slot
+        preload()
+        address = sys.stdin.readline().strip()
+        if not address:  # the sweep ended before it started the scheduler
+            return None
+        return lambda slot, number: _serve(address, f"local-{number}", core_of(slot, workers))
 
-    for slot in range(workers):
-        fork(slot)
-    while True:
-        readable, _, _ = select.select([stdin], [], [], POLL)
-        if readable and not os.read(stdin, 4096):
-            break  # the sweep is over (or its process died)
-        while children:
-            pid, _ = os.waitpid(-1, os.WNOHANG)
-            if pid == 0:
-                break
-            slot = children.pop(pid, None)
-            if slot is not None and forked - workers < MAX_RESPAWNS:
-                fork(slot)
-    for pid in children:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-    for pid in children:
-        try:
-            os.waitpid(pid, 0)
-        except ChildProcessError:
-            pass
-    os._exit(0)
+    zygote_main(prepare, workers, respawns=MAX_RESPAWNS)
 
 
 if __name__ == "__main__":
     sys.path[:] = json.loads(sys.argv[2])
-    zygote_main(int(sys.argv[1]))
+    fork_workers(int(sys.argv[1]))

@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 
 from ..runtime import PIN_VARIABLE, worker_environment
+from .processes import pin_to  # the standard library only: nothing reads the environment
 
 os.environ.update(worker_environment())
 _held: list = []  # the lock of this process's core, held while it lives
@@ -29,8 +30,6 @@ def claim_core(directory: str | os.PathLike | None = None) -> int | None:
     possible. A core is held by an exclusive lock on `directory`/CORE.lock (by default in
     the temporary directory, per user), which the OS releases when the process dies, so a
     replacement worker gets its predecessor's core. Once per process."""
-    from .workers import pin_to  # here: the environment above is set before its imports
-
     if _held:
         return _held[0][0]
     try:

@@ -2,10 +2,13 @@
 (`workers.py`), or on a Dask cluster (`dask_executor.py`). All three take a `SessionSpec`
 and an iterable of segments, and yield `Rows` as members finish, each member once.
 
-A failure stays with its members: when a segment raises, or a worker process dies (the
-OOM killer, SIGKILL), the members it held and had not returned are solved again; a member
-caught in two such failures is solved alone, and if it fails alone too it gets status
-`solver_failed`, while every other member is unaffected.
+A failure stays with its members, by one policy for all three (`Recovery`): when a solve
+raises, or a worker process dies (the OOM killer, SIGKILL), the members it held and had
+not returned are solved again as usual; members caught in a second failure are solved
+alone (a fresh session, nothing else running), in halves of halves until the member that
+fails alone is found; it gets status `solver_failed`, and every other member is
+unaffected. A solve that fails `MAX_ERRORS_IN_A_ROW` times in a row, whatever it is
+given, fails the sweep (`SweepFailed`).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .session import Rows, Session, SessionSpec, failed_rows
+from .session import Rows, Session, SessionSpec, failed_rows, new_session
 
 FAILURES_BEFORE_ISOLATION = 2
 MAX_ERRORS_IN_A_ROW = 3  # a solve that fails whatever it is given is not the members' fault
@@ -62,49 +65,108 @@ class Executor(Protocol):
     def describe(self) -> dict[str, Any]: ...
 
 
-class Ledger:
-    """Who holds which members, and how often each member was caught in a failure."""
+class Recovery:
+    """The failure policy of every executor (see the module docstring): who holds which
+    members, and what becomes of the members of a failure.
 
-    def __init__(self):
+    An executor takes its segments from `next` (members given back first, then
+    `segments`), records whom it gives each to (`give`) and what comes back (`returned`),
+    and reports each failure of a holder (`lost`). Once nothing else runs, it solves the
+    segments of `next_alone` one at a time, each in a fresh session run to its end, given
+    with `alone=True`. A holder is whatever the executor names: a worker, a Dask task.
+    """
+
+    def __init__(self, spec: SessionSpec, segments: Iterable[Segment]):
+        self.spec = spec
+        self.source = iter(segments)
         self.held: dict[Any, dict[int, tuple[Segment, int]]] = collections.defaultdict(dict)
-        self.failures: collections.Counter = collections.Counter()
+        self.alone: set = set()  # the holders solving a segment alone
+        self.failures: collections.Counter = collections.Counter()  # per member
+        self.again: collections.deque[Segment] = collections.deque()
+        self.suspects: collections.deque[Segment] = collections.deque()
+        self.errors = 0  # solves that raised since rows last came back
         self.largest = 1  # the largest segment given: what a solve takes at once
 
-    def give(self, holder, segment: Segment) -> None:
+    def next(self) -> Segment | None:
+        """The next segment to solve as usual; None once there is none (there may still
+        be some to solve alone: `next_alone`)."""
+        return self.again.popleft() if self.again else next(self.source, None)
+
+    def next_alone(self) -> Segment | None:
+        """The next segment to solve alone, or None."""
+        return self.suspects.popleft() if self.suspects else None
+
+    def give(self, holder, segment: Segment, alone: bool = False) -> None:
         self.largest = max(self.largest, len(segment))
+        if alone:
+            self.alone.add(holder)
         for i, m in enumerate(segment.member.tolist()):
             self.held[holder][m] = (segment, i)
 
-    def returned(self, holder, rows: Rows) -> None:
-        """`rows` came back from `holder`: fill in their varied parameters, release them."""
+    def holds(self, holder) -> bool:
+        return bool(self.held.get(holder))
+
+    def returned(self, holder, rows: Rows) -> Rows:
+        """`rows` came back from `holder`: release them, with their varied parameters."""
+        self.errors = 0
         held = self.held[holder]
         places = [held.pop(m) for m in rows.columns["member"].tolist()]
         if places:
             names = places[0][0].values
             rows.values = {k: np.asarray([s.values[k][i] for s, i in places]) for k in names}
+        if not held:  # a Dask task's key is not used again
+            del self.held[holder]
+            self.alone.discard(holder)
+        return rows
 
-    def holds(self, holder) -> bool:
-        return bool(self.held.get(holder))
+    def lost(self, holder, *, error: str | None = None, retried: bool = False) -> Rows | None:
+        """`holder` lost the members it held: its solve raised (`error`: what it said) or
+        it died. They are solved again (members caught twice, or `retried` already by the
+        executor's own means, alone); a part solved alone is halved; a member that failed
+        alone is returned, as a row of its own with status `solver_failed`.
 
-    def fail(self, holder) -> tuple[list[Segment], list[Segment]]:
-        """The members `holder` lost: (segments to solve again as usual, each no larger
-        than those given; [the members to solve alone, one at a time], or [])."""
+        **Raises:** `SweepFailed` when solves have raised `MAX_ERRORS_IN_A_ROW` times in a
+        row, none of them alone.
+        """
+        alone = holder in self.alone
+        self.alone.discard(holder)
+        segment = self._take_back(holder)
+        if error is not None and not alone:
+            self.errors += 1
+            if self.errors >= MAX_ERRORS_IN_A_ROW:
+                raise SweepFailed(f"the solve failed {self.errors} times in a row, last: "
+                                  f"{error}")  # fmt: skip
+        if segment is None:
+            return None
+        if alone:
+            if len(segment) == 1:
+                return failed(self.spec, segment)
+            half = np.arange(len(segment)) < len(segment) // 2
+            self.suspects.extendleft([segment.take(~half), segment.take(half)])
+            return None
+        for m in segment.member.tolist():
+            self.failures[m] += FAILURES_BEFORE_ISOLATION if retried else 1
+        suspect = np.asarray([self.failures[m] >= FAILURES_BEFORE_ISOLATION
+                              for m in segment.member.tolist()], bool)  # fmt: skip
+        self.again.extend(self._parts(segment.take(~suspect)))
+        self.suspects.extend(self._parts(segment.take(suspect)))
+        return None
+
+    def _take_back(self, holder) -> Segment | None:
+        """The members `holder` held, as one segment (None: none)."""
         lost = self.held.pop(holder, {})
         if not lost:
-            return [], []
+            return None
         members = np.fromiter(lost, np.int64, len(lost))
         first = next(iter(lost.values()))[0]
         values = {k: np.asarray([lost[m][0].values[k][lost[m][1]] for m in members.tolist()])
                   for k in first.values}  # fmt: skip
-        segment = Segment(members, values)
-        for m in members.tolist():
-            self.failures[m] += 1
-        alone = np.asarray([self.failures[m] >= FAILURES_BEFORE_ISOLATION
-                            for m in members.tolist()], bool)  # fmt: skip
-        again = segment.take(~alone)
-        parts = [again.take(np.arange(len(again)) // self.largest == k)
-                 for k in range(-(-len(again) // self.largest))]  # fmt: skip
-        return parts, ([segment.take(alone)] if alone.any() else [])
+        return Segment(members, values)
+
+    def _parts(self, segment: Segment) -> list[Segment]:
+        """`segment` in parts no larger than the segments given."""
+        return [segment.take(np.arange(len(segment)) // self.largest == k)
+                for k in range(-(-len(segment) // self.largest))]  # fmt: skip
 
 
 class InProcess:
@@ -117,41 +179,36 @@ class InProcess:
 
     def _session(self, spec: SessionSpec, fresh: bool = False) -> Session:
         if fresh or spec not in self.sessions:
-            self.sessions[spec] = Session(spec)
+            self.sessions[spec] = new_session(spec)
         return self.sessions[spec]
 
     def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]:
-        ledger, pending, alone = Ledger(), collections.deque(), collections.deque()
-        source = iter(segments)
+        recovery = Recovery(spec, segments)
         session = self._session(spec)
-        errors = 0
         while True:
-            segment = pending.popleft() if pending else next(source, None)
+            segment = recovery.next()
             try:
                 if segment is None:  # nothing more to take: run the slots to their end
                     rows = session.finish()
                 else:
-                    ledger.give("here", segment)
+                    recovery.give("here", segment)
                     rows = session.solve(segment.member, segment.values)
             except Exception as exc:
-                errors += 1
-                if errors >= MAX_ERRORS_IN_A_ROW:
-                    raise SweepFailed(f"the solve failed {errors} times in a row, last: "
-                                       f"{type(exc).__name__}: {exc}") from exc  # fmt: skip
-                again, lone = ledger.fail("here")
-                pending.extend(again)
-                alone.extend(lone)
+                recovery.lost("here", error=f"{type(exc).__name__}: {exc}")
                 session = self._session(spec, fresh=True)
                 continue
-            errors = 0
-            ledger.returned("here", rows)
-            yield rows
-            if segment is None and not pending:
+            yield recovery.returned("here", rows)
+            if segment is None and not recovery.again:
                 break
-        for segment in alone:
-            for i in range(len(segment)):
-                yield solve_alone(self._session(spec, fresh=True), spec,
-                                  segment.take(np.arange(len(segment)) == i))  # fmt: skip
+        while (segment := recovery.next_alone()) is not None:
+            recovery.give("here", segment, alone=True)
+            try:
+                rows = new_session(spec).solve_whole(segment.member, segment.values)
+            except Exception:  # noqa: BLE001 - the policy's to handle: halved, or its status
+                if (rows := recovery.lost("here")) is not None:
+                    yield rows
+                continue
+            yield recovery.returned("here", rows)
 
     def close(self):
         pass
@@ -166,13 +223,3 @@ class InProcess:
 def failed(spec: SessionSpec, segment: Segment) -> Rows:
     """Rows of members that could not be solved (status `solver_failed`), with values."""
     return failed_rows(spec, segment.member).take_values(segment)
-
-
-def solve_alone(session: Session, spec: SessionSpec, segment: Segment) -> Rows:
-    """One member in a fresh session, run to its end; its failure is its own status."""
-    try:
-        rows = Rows.concatenate([session.solve(segment.member, segment.values),
-                                 session.finish()])  # fmt: skip
-    except Exception:  # noqa: BLE001 - failed alone: this member's own status
-        return failed(spec, segment)
-    return rows.take_values(segment)

@@ -185,6 +185,11 @@ class Session:
         rows.seconds = time.perf_counter() - start
         return rows
 
+    def solve_whole(self, member: np.ndarray, values: dict[str, np.ndarray]) -> Rows:
+        """Take the members `member` and run the slots to their end: these members' rows,
+        and those of any the slots held before."""
+        return Rows.concatenate([self.solve(member, values), self.finish()])
+
     def _slots_call(self, columns, member, drain: bool) -> Rows:
         import jax
 
@@ -232,30 +237,23 @@ class Session:
         return Rows.concatenate(parts)
 
 
-# Fault injection for tests: "ID" kills (SIGKILL, as the OOM killer would) every process
-# about to solve member ID; "ID:FILE" only the first, which creates FILE. RAISE_ON_MEMBER
-# raises an exception there instead (a solve that fails without killing its process).
-KILL_ON_MEMBER = "LUGRE_JAX_TEST_KILL_ON_MEMBER"
-RAISE_ON_MEMBER = "LUGRE_JAX_TEST_RAISE_ON_MEMBER"
+def new_session(spec: SessionSpec) -> Session:
+    """A session for `spec`: how every executor opens one. Where a test asks for faults
+    in the environment, one that injects them (`faults.py`): looked up once a session,
+    never on the way of a segment."""
+    from . import faults
+
+    return faults.FaultySession(spec) if faults.requested() else Session(spec)
 
 
-def doom(member: np.ndarray) -> None:
-    """The fault injections, for the members about to be solved."""
-    import os
-    import signal
+def preload() -> None:
+    """What a worker imports to load a compiled solve, beyond this module's own imports:
+    JAX (its backend starts later, at the first computation). A zygote imports it before
+    it forks the workers (`processes.zygote_main`)."""
+    import jax.experimental.serialize_executable  # noqa: F401
 
-    for variable in (KILL_ON_MEMBER, RAISE_ON_MEMBER):
-        doomed, _, marker = os.environ.get(variable, "-1").partition(":")
-        if int(doomed) not in member:
-            continue
-        if marker:
-            try:
-                os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
-            except FileExistsError:
-                continue
-        if variable == KILL_ON_MEMBER:
-            os.kill(os.getpid(), signal.SIGKILL)
-        raise RuntimeError(f"{variable}: failing on member {doomed}")
+    from .. import compiled  # noqa: F401
+    from ..solver import slots_compiled  # noqa: F401
 
 
 _local = threading.local()  # a worker's threads each need slots of their own
@@ -264,7 +262,7 @@ _local = threading.local()  # a worker's threads each need slots of their own
 def _session(spec: SessionSpec) -> Session:
     """This thread's session for `spec` (opened, its compiled solve loaded, on first use)."""
     sessions = _local.__dict__.setdefault("sessions", {})
-    return sessions.get(spec) or sessions.setdefault(spec, Session(spec))
+    return sessions.get(spec) or sessions.setdefault(spec, new_session(spec))
 
 
 def open_session(spec: SessionSpec) -> None:
@@ -278,12 +276,9 @@ def solve_segment(spec: SessionSpec, segment) -> Rows:
     """A whole segment in this thread's session for `spec`, run to its end: the unit of
     work on a Dask cluster (stateless tasks). The session, and its compiled solve, stays
     with the thread for the next task."""
-    doom(segment.member)
     session = _session(spec)
     try:
-        rows = Rows.concatenate([session.solve(segment.member, segment.values),
-                                 session.finish()])  # fmt: skip
+        return session.solve_whole(segment.member, segment.values)
     except Exception:
         _local.sessions.pop(spec, None)  # its slots may hold anything now
         raise
-    return rows.take_values(segment)

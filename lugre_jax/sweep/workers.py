@@ -3,21 +3,21 @@
 One process keeps one core busy (XLA's while loops are sequential), so the cores are used
 by worker processes, started when the pool is made (first thing in a sweep, so that their
 start-up, mostly importing JAX, overlaps this process's own). They are forked from one
-process that has imported what a worker needs but not started XLA (`zygote_main`): the
-cores are the limit at start-up, and JAX's import is then paid once, not once a worker.
+process that has imported what a worker needs but not started XLA (a zygote,
+`processes.zygote_main`): the cores are the limit at start-up, and JAX's import is then
+paid once, not once a worker.
 This process only coordinates: it imports no JAX, hands out segments, collects rows and watches the
 workers. Each worker takes a segment whenever its loop has loaded the previous one (its
 slots keep their members between segments), so both finish together (the segments shrink
 towards the end of the queue, `queue.segments`).
 
-A worker that dies (SIGKILL, the OOM killer) is noticed at once (its process sentinel) and
-replaced; the members it held are solved again (`executors.Ledger`).
+A worker that dies (SIGKILL, the OOM killer) is noticed at once (its socket closes) and
+replaced; what becomes of the members it held, or of those of a solve that raised, is the
+failure policy's to say (`executors.Recovery`).
 """
 
 from __future__ import annotations
 
-import collections
-import contextlib
 import multiprocessing.connection
 import os
 import signal
@@ -26,14 +26,12 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterable, Iterator
-from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..runtime import worker_environment
-from .executors import IN_FLIGHT, MAX_ERRORS_IN_A_ROW, Ledger, Segment, SweepFailed, failed
-from .session import Rows, SessionSpec
+from .executors import IN_FLIGHT, Recovery, Segment, SweepFailed
+from .processes import MAX_RESPAWNS, core_of, die_with_parent, parent_pid, pin_to, zygote_main
+from .session import Rows, SessionSpec, preload
 
 # A worker is given its next segment while it still solves the current one, so it never
 # waits for this process; more would let one worker hoard the end of the queue.
@@ -42,16 +40,6 @@ AHEAD = IN_FLIGHT - 1
 # member of a small sweep before the others are. So the first segments wait until every
 # worker is ready, or this long after the first one is.
 READY_WAIT = 5.0  # seconds
-MAX_RESPAWNS = 8  # per run: a machine that keeps killing workers is not worth fighting
-
-
-def preload() -> None:
-    """What a worker imports to load a compiled solve, beyond this module's own imports:
-    JAX (its backend starts later, at the first computation)."""
-    import jax.experimental.serialize_executable  # noqa: F401
-
-    from .. import compiled  # noqa: F401
-    from ..solver import slots_compiled  # noqa: F401
 
 
 def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) -> None:
@@ -59,9 +47,10 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
 
     Requests: ("session", spec) → ("ready", index, where each compiled solve came from:
     `compiled.origins`); ("solve", epoch, segment) → ("rows", epoch, rows) or ("error",
-    epoch, text); ("finish", epoch) → ("finished", epoch, rows) or ("error", epoch, text);
-    ("fresh",) → empty slots, then "ready"; ("stop",) ends it. The epoch lets the
-    coordinator drop the answers to requests sent before a "fresh".
+    epoch, text); ("alone", epoch, segment), the same in a fresh session run to its end;
+    ("finish", epoch) → ("finished", epoch, rows) or ("error", epoch, text); ("fresh",) →
+    empty slots, then "ready"; ("stop",) ends it. The epoch lets the coordinator drop the
+    answers to requests sent before a "fresh".
     """
     # Ctrl-C goes to the coordinator, which stops the workers: a worker must not die
     # half-way through a reply. And a worker dies with its coordinator, whatever kills it.
@@ -70,11 +59,10 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
     pin_to(cpu)
     from .. import compiled
     from ..runtime import configure
-    from .executors import solve_alone
-    from .session import Session, doom
+    from .session import new_session
 
     configure(cache_dir)
-    sessions: dict[SessionSpec, Session] = {}
+    sessions = {}
     session = spec = None
     while True:
         request = connection.recv()
@@ -82,135 +70,74 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
         try:
             if kind == "session":
                 spec = request[1]
-                session = sessions.get(spec) or sessions.setdefault(spec, Session(spec))
+                session = sessions.get(spec) or sessions.setdefault(spec, new_session(spec))
                 connection.send(("ready", index, dict(compiled.origins)))
             elif kind == "fresh":  # after a failure: start the slots empty
-                session = sessions[spec] = Session(spec)
+                session = sessions[spec] = new_session(spec)
                 connection.send(("ready", index, dict(compiled.origins)))
-            elif kind in ("solve", "alone"):
-                _, ident, segment = request
-                doom(segment.member)
-                if kind == "solve":
-                    rows = session.solve(segment.member, segment.values)
-                else:
-                    rows = solve_alone(Session(spec), spec, segment)
-                connection.send(("rows", ident, rows))
+            elif kind == "solve":
+                _, epoch, segment = request
+                connection.send(("rows", epoch, session.solve(segment.member, segment.values)))
+            elif kind == "alone":
+                _, epoch, segment = request
+                rows = new_session(spec).solve_whole(segment.member, segment.values)
+                connection.send(("rows", epoch, rows))
             elif kind == "finish":
                 connection.send(("finished", request[1], session.finish()))
             elif kind == "stop":
                 # Everything it owes is sent: skip the interpreter's teardown (JAX's and
-                # XLA's take ~0.5 s, which the sweep would wait for).
+                # XLA's), which the sweep would wait for.
                 sys.stdout.flush()
                 sys.stderr.flush()
                 os._exit(0)
-        except Exception as exc:  # noqa: BLE001 - reported; the coordinator decides
+        except Exception as exc:  # noqa: BLE001 - reported; the failure policy decides
             connection.send(("error", request[1] if len(request) > 1 else None,
                              f"{type(exc).__name__}: {exc}"))  # fmt: skip
 
 
-def zygote_main(cache_dir: str | None, report: int,
-                workers: list[tuple[int, int, int | None]]) -> None:  # fmt: skip
-    """Import what a worker needs, fork one worker per (socket fd, index, cpu), report
-    their pids ("index pid" lines on the pipe `report`), reap them, exit when the last
-    has ended.
+def fork_workers(cache_dir: str | None, report: int,
+                 workers: list[tuple[int, int, int | None]]) -> None:  # fmt: skip
+    """The pool's zygote: forks one worker per (socket fd, index, cpu), reports their pids
+    on the pipe `report` ("slot pid" lines, slot: the place in `workers`)."""
 
-    Forked before XLA starts any thread (JAX starts its backend at the first computation;
-    it warns at a fork after that): each worker starts its own backend."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    die_with_parent()
-    preload()
-    children = {}
-    for number, (fd, index, cpu) in enumerate(workers):
-        pid = os.fork()
-        if pid == 0:
-            try:
-                os.close(report)
-                for other, _, _ in workers[number + 1 :]:  # the earlier ones are closed
-                    os.close(other)
-                worker_main(multiprocessing.connection.Connection(fd), index, cache_dir, cpu)
-            finally:
-                os._exit(1)
-        children[pid] = index
-        os.close(fd)
-    with os.fdopen(report, "w") as pipe:
-        pipe.write("".join(f"{index} {pid}\n" for pid, index in children.items()))
-    while children:
-        try:
-            pid, _ = os.wait()
-        except ChildProcessError:
-            break
-        children.pop(pid, None)
-    os._exit(0)
+    def prepare():
+        preload()
 
+        def worker(slot: int, number: int) -> None:
+            fd, index, cpu = workers[slot]
+            worker_main(multiprocessing.connection.Connection(fd), index, cache_dir, cpu)
 
-def die_with_parent() -> None:
-    """Linux: SIGKILL this process when its parent dies (prctl PR_SET_PDEATHSIG), or now
-    if it died already."""
-    parent = os.getppid()
-    try:
-        import ctypes
+        return worker
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        return  # elsewhere: the closed socket ends it at its next request
-    if os.getppid() != parent:  # it died before it was watched
-        os._exit(1)
-
-
-def pin_to(cpu: int | None) -> None:
-    """Run this process, every thread it has started already, on core `cpu` only (None:
-    anywhere), where the OS allows it; threads it starts later inherit the core."""
-    if cpu is None or not hasattr(os, "sched_setaffinity"):
-        return
-    try:
-        threads = [int(thread) for thread in os.listdir("/proc/self/task")]
-    except OSError:  # no /proc: the calling thread only
-        threads = [0]
-    for thread in threads:
-        with contextlib.suppress(OSError):  # one that ended meanwhile
-            os.sched_setaffinity(thread, {cpu})
-
-
-def core_of(index: int, workers: int) -> int | None:
-    """The core that worker `index` of `workers` is pinned to: one each, where this process
-    may run on enough of them; None (unpinned) otherwise."""
-    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    return cpus[index % workers] if len(cpus) >= workers else None
-
-
-def parent_pid(pid: int) -> int | None:
-    """The parent of process `pid`, if it is alive (not a zombie); None if not (Linux's
-    /proc)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    # pid (comm) state ppid ...: comm may hold spaces, so split after its ')'.
-    state, ppid = stat.rsplit(")", 1)[1].split()[:2]
-    return None if state == "Z" else int(ppid)
+    zygote_main(prepare, len(workers), fds=[fd for fd, _, _ in workers], report=report)
 
 
 class _Zygote:
-    """The process that forked some of the workers (`zygote_main`), and their pids."""
+    """The process that forked some of the workers (`fork_workers`), and their pids."""
 
     def __init__(self, process: subprocess.Popen, report):
         self.process, self.report = process, report  # `report`: the pipe of its pids
         self.pids: dict[int, int] = {}
 
-    def pid(self, index: int) -> int | None:
-        """The pid of worker `index` (read from the zygote's report, which comes as soon
-        as it has forked them); None if the zygote died first."""
-        while index not in self.pids and not self.report.closed:
+    def pid(self, slot: int) -> int | None:
+        """The pid of the worker in `slot` (read from the zygote's report, which comes as
+        soon as it has forked them); None if the zygote died first."""
+        while slot not in self.pids and not self.report.closed:
             line = self.report.readline()
             if not line:
                 return None
             worker, pid = line.split()
             self.pids[int(worker)] = int(pid)
-        return self.pids.get(index)
+        return self.pids.get(slot)
 
     def end(self, kill: bool = False) -> None:
-        """Wait for it to exit once its workers have (`kill`: do not wait), then kill it
-        (its workers die with it: `die_with_parent`); the pids it reported stay known."""
+        """Close its stdin, at which it kills the workers still alive and exits; wait for
+        that (`kill`: do not wait), else kill it (its workers die with it:
+        `die_with_parent`). The pids it reported stay known."""
+        try:
+            self.process.stdin.close()
+        except OSError:
+            pass
         try:
             self.process.wait(timeout=0 if kill else 5)
         except subprocess.TimeoutExpired:
@@ -224,28 +151,28 @@ class _Forked:
     """A forked worker as a process handle (`kill`, `wait`): it is the zygote's child, not
     this process's, so it is watched through its pid."""
 
-    def __init__(self, zygote: _Zygote, index: int):
-        self.zygote, self.index = zygote, index
+    def __init__(self, zygote: _Zygote, slot: int):
+        self.zygote, self.slot = zygote, slot
 
     def _alive(self) -> bool:
         """Whether the worker's pid is still the worker: a live child of the zygote (a pid
         is free for reuse once the zygote has reaped it)."""
-        pid = self.zygote.pid(self.index)
+        pid = self.zygote.pid(self.slot)
         return pid is not None and parent_pid(pid) == self.zygote.process.pid
 
     def kill(self) -> None:
         if self._alive():
             try:
-                os.kill(self.zygote.pid(self.index), signal.SIGKILL)
+                os.kill(self.zygote.pid(self.slot), signal.SIGKILL)
             except ProcessLookupError:
                 pass
 
     def wait(self, timeout: float | None = None) -> None:
-        """Until the worker is gone (the zygote reaps its children at once)."""
+        """Until the worker is gone (the zygote reaps its children within `POLL`)."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while self._alive():
             if deadline is not None and time.monotonic() > deadline:
-                raise subprocess.TimeoutExpired(f"worker {self.index}", timeout)
+                raise subprocess.TimeoutExpired(f"worker {self.slot}", timeout)
             time.sleep(0.005)
 
 
@@ -257,7 +184,6 @@ class _Worker:
         self.ready = False
         self.in_flight = 0  # segments sent, not yet answered
         self.finishing = False
-        self.errors = 0  # in a row
         self.members = 0  # returned, over its lifetime
         self.busy = 0.0  # seconds spent solving
         self.last = 0.0  # when its last rows came back, from the start of the run
@@ -287,6 +213,162 @@ class _Worker:
             self.connection.send(message)
         except OSError:  # BrokenPipeError, ConnectionResetError: it died meanwhile
             pass
+
+
+class _Run:
+    """One `WorkerPool.run`: segments dealt to the workers as they take them, what comes
+    back yielded, failures handed to the failure policy (`executors.Recovery`)."""
+
+    def __init__(self, pool: WorkerPool, spec: SessionSpec, segments: Iterable[Segment]):
+        self.pool, self.spec = pool, spec
+        self.recovery = Recovery(spec, segments)
+        self.started = time.perf_counter()
+        self.finished: set[int] = set()  # workers whose slots ran to their end
+        self.isolating: int | None = None  # the worker solving a segment alone
+        # A solve not compiled on this machine yet is compiled by the first worker to ask
+        # for it while the others wait for it (`compiled.exported`), then load it.
+        pool.spec = spec  # what a replacement worker opens
+        for worker in self.workers.values():
+            worker.finishing = False
+            worker.in_flight = 0
+            if worker.spec != spec:  # not opened at spawn (or by the previous run)
+                worker.open(spec)
+        # Workers open on `spec` since an earlier run are ready already: no "ready" will
+        # come from them to start the dealing (a design study's iterations, one run each).
+        ready = any(w.ready for w in self.workers.values())
+        self.first_ready: float | None = self.started if ready else None
+        self.holding = True  # the first segments wait for every worker (READY_WAIT)
+
+    @property
+    def workers(self) -> dict[int, _Worker]:
+        return self.pool.workers  # live: a dead worker's replacement takes its place
+
+    def __iter__(self) -> Iterator[Rows]:
+        while len(self.finished) < len(self.workers) or self.recovery.suspects \
+                or self.isolating is not None:  # fmt: skip
+            if len(self.finished) == len(self.workers) and self.isolating is None:
+                self._isolate(self.recovery.next_alone())
+                continue
+            self._start_dealing()
+            for worker, message in self._messages():
+                if (rows := self._handle(worker, message)) is not None:
+                    yield rows
+            self._feed_idle()
+
+    def _feed(self, worker: _Worker, most: int = IN_FLIGHT) -> None:
+        """Send `worker` segments while it has room for them (at most `most`), or ask it
+        to finish once there are none."""
+        if self.holding:
+            return
+        for _ in range(most):
+            if not (worker.ready and not worker.finishing and worker.in_flight <= AHEAD):
+                return
+            segment = self.recovery.next()
+            if segment is None:
+                if worker.in_flight == 0:
+                    worker.finishing = True
+                    worker.send(("finish", worker.epoch))
+                return
+            self.recovery.give(worker.index, segment)
+            worker.send(("solve", worker.epoch, segment))
+            worker.in_flight += 1
+
+    def _start_dealing(self) -> None:
+        """Once every worker is ready (or READY_WAIT after the first), deal the first
+        segments, one each in turn: the first segments are the most expensive."""
+        if not (self.holding and self.first_ready is not None):
+            return
+        waited = time.perf_counter() - self.first_ready
+        if not (all(w.ready for w in self.workers.values()) or waited > READY_WAIT):
+            return
+        self.holding = False
+        self.pool.first_dealt = time.perf_counter()
+        for _ in range(IN_FLIGHT):
+            for worker in self.workers.values():
+                self._feed(worker, most=1)
+
+    def _isolate(self, segment: Segment) -> None:
+        """Every worker has finished: `segment` alone, on one of them."""
+        worker = self.workers[min(self.workers)]
+        self.recovery.give(worker.index, segment, alone=True)
+        worker.send(("alone", worker.epoch, segment))
+        worker.in_flight += 1
+        self.isolating = worker.index
+
+    def _messages(self) -> Iterator[tuple[_Worker, tuple | None]]:
+        """The workers' answers as they come (None: the worker died)."""
+        live = {w.connection: w for w in self.workers.values()}
+        timeout = None
+        if self.holding and self.first_ready is not None:
+            timeout = max(0.0, READY_WAIT - (time.perf_counter() - self.first_ready))
+        for handle in multiprocessing.connection.wait(list(live), timeout):
+            worker = live[handle]
+            try:
+                yield worker, worker.connection.recv()
+            except (EOFError, OSError):  # the socket closed: the worker died
+                yield worker, None
+
+    def _handle(self, worker: _Worker, message: tuple | None) -> Rows | None:
+        """Act on one answer of `worker`; the rows to yield, if any."""
+        if message is None:
+            rows = self._lost(worker)
+            self.pool._replace(worker)  # it opens `spec`
+            return rows
+        kind = message[0]
+        if kind in ("rows", "finished", "error") and message[1] != worker.epoch:
+            return None  # an answer from before a "fresh": its members went elsewhere
+        if kind == "ready":
+            worker.ready = True
+            worker.solves = message[2]
+            self.first_ready = self.first_ready or time.perf_counter()
+            self.pool.ready_seconds.append(time.perf_counter() - worker.started)
+            self._feed(worker)
+            return None
+        if kind == "error":
+            # The worker's slots are suspect: start them empty, solve its members again;
+            # what it answers to the requests sent before is dropped.
+            worker.in_flight = 0
+            worker.finishing = False
+            worker.epoch += 1
+            rows = self._lost(worker, error=f"worker {worker.index}: {message[2]}")
+            worker.fresh()
+            return rows
+        rows = self._returned(worker, message[2])
+        if kind == "rows":
+            worker.in_flight -= 1
+            if self.isolating == worker.index:
+                self.isolating = None
+        else:  # "finished": its slots ran to their end
+            if self.recovery.holds(worker.index):  # nothing should be left
+                self.recovery.lost(worker.index)
+            if not self.recovery.again:
+                self.finished.add(worker.index)
+                return rows
+            worker.finishing = False
+        self._feed(worker)
+        return rows
+
+    def _returned(self, worker: _Worker, rows: Rows) -> Rows:
+        worker.members += len(rows)
+        worker.busy += rows.seconds
+        worker.last = time.perf_counter() - self.started
+        return self.recovery.returned(worker.index, rows)
+
+    def _lost(self, worker: _Worker, error: str | None = None) -> Rows | None:
+        """`worker` lost what it held (it died, or its solve raised): the failure policy's
+        to place; the row of a member that failed alone, if that was one."""
+        self.finished.discard(worker.index)
+        if self.isolating == worker.index:
+            self.isolating = None
+        return self.recovery.lost(worker.index, error=error)
+
+    def _feed_idle(self) -> None:
+        """Members given back by a failure go to whoever has finished."""
+        for worker in self.workers.values():
+            if worker.index in self.finished and self.recovery.again:
+                self.finished.discard(worker.index)
+                worker.finishing = False
+                self._feed(worker)
 
 
 class WorkerPool:
@@ -324,9 +406,9 @@ class WorkerPool:
         cpu = core_of(index, self.size) if self.pin else None
         return index, ours, theirs, cpu
 
-    def _start(self, command: list[str], fds: list[int]) -> subprocess.Popen:
+    def _start(self, command: list[str], fds: list[int], stdin=subprocess.DEVNULL):
         return subprocess.Popen(command, env={**os.environ, **worker_environment()},
-                                pass_fds=fds, stdin=subprocess.DEVNULL)  # fmt: skip
+                                pass_fds=fds, stdin=stdin)  # fmt: skip
 
     def _register(self, index: int, process, ours: socket.socket) -> _Worker:
         connection = multiprocessing.connection.Connection(ours.detach())
@@ -344,13 +426,16 @@ class WorkerPool:
                  for index, _, theirs, cpu in ends]  # fmt: skip
         report, theirs_report = os.pipe()
         fds = [theirs_report] + [theirs.fileno() for _, _, theirs, _ in ends]
+        # Its stdin is a pipe of ours: it ends, with any worker still alive, when we close
+        # it (`_Zygote.end`) or die.
         process = self._start(self._command("--fork", self.cache_dir or "",
-                                            str(theirs_report), *where), fds)  # fmt: skip
+                                            str(theirs_report), *where), fds,
+                              stdin=subprocess.PIPE)  # fmt: skip
         os.close(theirs_report)
         self._zygote = _Zygote(process, os.fdopen(report))
-        for index, ours, theirs, _ in ends:
+        for slot, (index, ours, theirs, _) in enumerate(ends):
             theirs.close()
-            self._register(index, _Forked(self._zygote, index), ours)
+            self._register(index, _Forked(self._zygote, slot), ours)
 
     def _spawn(self) -> _Worker:
         """A worker process of its own (`python -m lugre_jax.sweep.workers FD INDEX
@@ -366,153 +451,7 @@ class WorkerPool:
 
     def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]:
         """Solve `segments` on the workers; yield rows as members finish, each once."""
-        ledger = Ledger()
-        started = time.perf_counter()
-        pending: collections.deque[Segment] = collections.deque()
-        alone: collections.deque[Segment] = collections.deque()
-        source = iter(segments)
-        # A solve not compiled on this machine yet is compiled by the first worker to ask
-        # for it while the others wait for it (`compiled.exported`), then load it.
-        self.spec = spec  # what a replacement worker opens
-        for worker in self.workers.values():
-            worker.finishing = False
-            worker.in_flight = 0
-            if worker.spec != spec:  # not opened at spawn (or by the previous run)
-                worker.open(spec)
-        finished: set[int] = set()
-        isolating: int | None = None
-        # Workers open on `spec` since an earlier run are ready already: no "ready" will
-        # come from them to start the dealing (a design study's iterations, one run each).
-        first_ready: float | None = started if any(w.ready for w in self.workers.values()) \
-            else None  # fmt: skip
-        holding = True  # the first segments wait for every worker (READY_WAIT)
-
-        def feed(worker: _Worker, most: int = IN_FLIGHT):
-            if holding:
-                return
-            for _ in range(most):
-                if not (worker.ready and not worker.finishing and worker.in_flight <= AHEAD):
-                    return
-                segment = pending.popleft() if pending else next(source, None)
-                if segment is None:
-                    if worker.in_flight == 0:
-                        worker.finishing = True
-                        worker.send(("finish", worker.epoch))
-                    return
-                ledger.give(worker.index, segment)
-                worker.send(("solve", worker.epoch, segment))
-                worker.in_flight += 1
-
-        def lost(worker: _Worker) -> Rows | None:
-            """`worker` lost what it held (it died, or its solve raised): its members go
-            back to the queue, those caught twice to be solved alone; a member that was
-            being solved alone gets its own failed row, returned."""
-            nonlocal isolating
-            again, lone = ledger.fail(worker.index)
-            finished.discard(worker.index)
-            if isolating == worker.index:
-                isolating = None
-                return failed(spec, (lone or again)[0])
-            pending.extend(again)
-            alone.extend(lone)
-            return None
-
-        while len(finished) < len(self.workers) or alone or isolating is not None:
-            if len(finished) == len(self.workers) and isolating is None and alone:
-                # Members caught in two failures: one at a time, alone, on a fresh worker.
-                segment = alone.popleft()
-                worker = self.workers[min(self.workers)]
-                member = segment.take(np.arange(len(segment)) == 0)
-                if len(segment) > 1:
-                    alone.appendleft(segment.take(np.arange(len(segment)) > 0))
-                ledger.give(worker.index, member)
-                worker.send(("alone", worker.epoch, member))
-                worker.in_flight += 1
-                isolating = worker.index
-                continue
-            if holding and first_ready is not None and (
-                all(w.ready for w in self.workers.values())
-                or time.perf_counter() - first_ready > READY_WAIT
-            ):
-                holding = False
-                self.first_dealt = time.perf_counter()
-                # One segment each in turn: the first segments are the most expensive.
-                for _ in range(IN_FLIGHT):
-                    for worker in self.workers.values():
-                        feed(worker, most=1)
-            live = {w.connection: w for w in self.workers.values()}
-            timeout = None
-            if holding and first_ready is not None:
-                timeout = max(0.0, READY_WAIT - (time.perf_counter() - first_ready))
-            for handle in multiprocessing.connection.wait(list(live), timeout):
-                worker = live[handle]
-                try:
-                    message = worker.connection.recv()
-                except (EOFError, OSError):  # the socket closed: the worker died
-                    message = None
-                if message is None:
-                    if (rows := lost(worker)) is not None:
-                        yield rows
-                    self._replace(worker)  # it opens `spec`
-                    continue
-                kind = message[0]
-                if kind in ("rows", "finished", "error") and message[1] != worker.epoch:
-                    continue  # an answer from before a "fresh": its members went elsewhere
-                if kind == "ready":
-                    worker.ready = True
-                    worker.solves = message[2]
-                    first_ready = time.perf_counter() if first_ready is None else first_ready
-                    self.ready_seconds.append(time.perf_counter() - worker.started)
-                    feed(worker)
-                elif kind == "rows":
-                    worker.errors = 0
-                    worker.in_flight -= 1
-                    rows = message[2]
-                    self._account(worker, rows, started)
-                    ledger.returned(worker.index, rows)
-                    if isolating == worker.index:
-                        isolating = None
-                    yield rows
-                    feed(worker)
-                elif kind == "finished":
-                    worker.errors = 0
-                    rows = message[2]
-                    self._account(worker, rows, started)
-                    ledger.returned(worker.index, rows)
-                    yield rows
-                    again, _ = ledger.fail(worker.index)  # nothing should be left
-                    pending.extend(again)
-                    if pending:
-                        worker.finishing = False
-                        feed(worker)
-                    else:
-                        finished.add(worker.index)
-                elif kind == "error":
-                    worker.errors += 1
-                    if worker.errors >= MAX_ERRORS_IN_A_ROW:
-                        raise SweepFailed(
-                            f"worker {worker.index} failed {worker.errors} times in a row, "
-                            f"last: {message[2]}"
-                        )
-                    # The worker's slots are suspect: start them empty, solve its members
-                    # again; what it answers to the requests sent before is dropped.
-                    worker.in_flight = 0
-                    worker.finishing = False
-                    worker.epoch += 1
-                    if (rows := lost(worker)) is not None:
-                        yield rows
-                    worker.fresh()
-            # Members given back by a failure go to whoever is free.
-            for worker in self.workers.values():
-                if worker.index in finished and pending:
-                    finished.discard(worker.index)
-                    worker.finishing = False
-                    feed(worker)
-
-    def _account(self, worker: _Worker, rows: Rows, started: float) -> None:
-        worker.members += len(rows)
-        worker.busy += rows.seconds
-        worker.last = time.perf_counter() - started
+        yield from _Run(self, spec, segments)
 
     def _replace(self, worker: _Worker) -> _Worker:
         self.deaths += 1
@@ -580,7 +519,7 @@ def main(argv: list[str] | None = None) -> None:
     if argv[0] == "--fork":
         workers = [(int(fd), int(index), int(cpu) if cpu else None)
                    for fd, index, cpu in (spec.split(":") for spec in argv[3:])]  # fmt: skip
-        zygote_main(argv[1] or None, int(argv[2]), workers)
+        fork_workers(argv[1] or None, int(argv[2]), workers)
         return
     fd, index, cache_dir, cpu = argv
     connection = multiprocessing.connection.Connection(int(fd))
