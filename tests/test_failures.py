@@ -6,6 +6,7 @@ itself, and the in-process executor, whose failures are solves that raise."""
 import numpy as np
 import pandas as pd
 import pytest
+from test_sweep import SMALL, write
 
 from lugre_jax import SolverSettings
 from lugre_jax.solver.status import Status
@@ -109,31 +110,12 @@ def test_returned_rows_get_the_values_they_were_given_with():
     assert not recovery.holds("w")
 
 
-SMALL = """
-[sweep]
-method = "sobol"
-n = 24
-seed = 3
-[params.m]
-low = 50.0
-high = 110.0
-[params.C]
-low = 0.28e-6
-high = 0.42e-6
-[simulation]
-t1 = 1.0
-[execution]
-workers = 0
-width = 8
-segment = 3
-"""
-
-
 @pytest.fixture(scope="module")
 def config(tmp_path_factory):
-    path = tmp_path_factory.mktemp("cfg") / "sweep.toml"
-    path.write_text(SMALL)
-    return load_config(path)
+    """tests/test_sweep.py's small sweep through 8 slots, 3 members a segment: a failure
+    catches members of several segments."""
+    path = write(tmp_path_factory.mktemp("cfg"), SMALL)
+    return load_config(path, {"execution.width": 8, "execution.segment": 3})
 
 
 @pytest.fixture(scope="module")

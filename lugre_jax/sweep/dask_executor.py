@@ -31,8 +31,8 @@ _PLUGIN_NAME = "lugre-jax-runtime"
 # One task per worker thread at a time: Dask assigns a task to a worker when it is
 # submitted, so a second one queued behind each would fix who solves what, and the worker
 # that drew the costlier segments would finish last. Handed out as threads free up, the
-# tasks balance as the pool's segments do, for one round trip per task (10-15 ms in
-# `benchmarks/dask_scaling.py`) against about a second of solving.
+# tasks balance as the pool's segments do, for one round trip per task, small against a
+# task's solve (`benchmarks/dask_scaling.py`, docs/performance.md).
 IN_FLIGHT_PER_THREAD = 1
 LOCAL_START_TIMEOUT = 60.0  # s, for the workers of `local:N` to join (a bound on a hang)
 

@@ -1,12 +1,12 @@
 """`local:N`: a Dask cluster on this machine whose workers start as the worker pool's do.
 
 Dask's own `LocalCluster` spawns a nanny and a worker process for each worker, and each
-worker imports distributed, then JAX: on two cores that is ~2.5 s before the first task,
-and ~0.5 s more to close. Here the scheduler runs in the sweep's process (a `LocalCluster`
-with no workers of its own, `dask_executor.py`), and one zygote process, started first
-thing so that its imports overlap the sweep's own import of distributed, imports
-distributed and JAX once and forks N single-threaded `distributed.Worker`s from there
-(`processes.zygote_main`, as the pool's are).
+worker imports distributed, then JAX: on a machine of few cores, most of the time to the
+first task (`benchmarks/dask_scaling.py`, docs/performance.md). Here the scheduler runs
+in the sweep's process (a `LocalCluster` with no workers of its own, `dask_executor.py`),
+and one zygote process, started first thing so that its imports overlap the sweep's own
+import of distributed, imports distributed and JAX once and forks N single-threaded
+`distributed.Worker`s from there (`processes.zygote_main`, as the pool's are).
 
 The zygote also stands in for Dask's nannies: a worker that dies (SIGKILL, the OOM killer)
 is forked again, up to `MAX_RESPAWNS` times, while the scheduler reruns the tasks it held

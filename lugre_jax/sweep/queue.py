@@ -71,8 +71,8 @@ def segments(
     executors whose every segment is a task run to its end, its slots drained (Dask):
     there, shrinking segments would each pay the drain; a last round that is not a
     multiple of the threads leaves some of them idle; and segments cut one after another
-    from the cost order differ in cost (of 5,000 members in 4, the first took so long
-    that its worker was still on it when the other had run the other three).
+    from the cost order differ in cost (the first holds the costliest members, and its
+    worker is still on it when the others are done).
     """
     remaining = total
     if parts is not None and total:

@@ -5,9 +5,8 @@ by worker processes, started when the pool is made (first thing in a sweep, so t
 start-up, mostly importing JAX, overlaps this process's own). They are forked from one
 process that has imported what a worker needs but not started XLA (a zygote,
 `processes.zygote_main`): the cores are the limit at start-up, and JAX's import is then
-paid once, not once a worker.
-This process only coordinates: it imports no JAX, hands out segments, collects rows and watches the
-workers. Each worker takes a segment whenever its loop has loaded the previous one (its
+paid once, not once a worker. This process only coordinates: it imports no JAX, hands out
+segments, collects rows and watches the workers. Each worker takes a segment whenever its loop has loaded the previous one (its
 slots keep their members between segments), so both finish together (the segments shrink
 towards the end of the queue, `queue.segments`).
 
