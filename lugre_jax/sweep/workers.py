@@ -6,9 +6,10 @@ start-up, mostly importing JAX, overlaps this process's own). They are forked fr
 process that has imported what a worker needs but not started XLA (a zygote,
 `processes.zygote_main`): the cores are the limit at start-up, and JAX's import is then
 paid once, not once a worker. This process only coordinates: it imports no JAX, hands out
-segments, collects rows and watches the workers. Each worker takes a segment whenever its loop has loaded the previous one (its
-slots keep their members between segments), so both finish together (the segments shrink
-towards the end of the queue, `queue.segments`).
+segments, collects rows and watches the workers. Each worker takes a segment whenever its
+loop has loaded the previous one (its slots keep their members between segments), so
+both finish together (the segments shrink towards the end of the queue,
+`queue.segments`).
 
 A worker that dies (SIGKILL, the OOM killer) is noticed at once (its socket closes) and
 replaced; what becomes of the members it held, or of those of a solve that raised, is the
