@@ -104,9 +104,10 @@ def zygote_main(prepare: Callable[[], Callable[[int, int], None] | None], count:
         if pid == 0:
             code = 1
             try:
-                for fd in [*fds[:slot], *fds[slot + 1 :], *([] if report is None else [report])]:
-                    with contextlib.suppress(OSError):  # the earlier slots' are closed
-                        os.close(fd)
+                # The later slots' ends (the zygote has closed the earlier ones: their
+                # numbers may be another file's by now) and the report: not this worker's.
+                for fd in [*fds[slot + 1 :], *([] if report is None else [report])]:
+                    os.close(fd)
                 worker(slot, number)
                 code = 0
             finally:
