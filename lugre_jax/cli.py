@@ -409,11 +409,6 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-_SOLVERS = ("FusedKvaerno3", "FusedKvaerno4", "FusedKvaerno5", "Kvaerno3", "Kvaerno4",
-            "Kvaerno5")  # settings.SOLVER_NAMES
-_FRICTIONS = ("lugre", "coulomb", "stribeck", "dahl")  # names.FRICTION_MODELS
-
-
 _BENCH_SECTIONS = ("endtoend", "startup", "solvers")  # bench.SECTIONS, without importing it
 
 
@@ -438,6 +433,10 @@ def _worker_flags(parser) -> argparse.ArgumentParser:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .defaults import API
+    from .model.names import FRICTION_MODELS
+    from .solver.settings import SOLVER_NAMES
+
     parser = _Parser(prog="lugre-jax", description=__doc__.split("\n\n")[0],
                      formatter_class=argparse.RawDescriptionHelpFormatter,
                      epilog="Run 'lugre-jax COMMAND --help' for a command's options.")  # fmt: skip
@@ -449,13 +448,16 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Simulate one member from rest and print its metrics.")
     sim.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                      help="a parameter other than Table 1's (repeatable), e.g. --set m=90")
-    sim.add_argument("--t1", type=_positive_float, default=2.0, help="end time [s] (default 2)")
-    sim.add_argument("--solver", default="Kvaerno5", choices=_SOLVERS,
-                     help="diffrax's Kvaerno solver (default Kvaerno5)")
-    sim.add_argument("--rtol", type=_positive_float, default=1e-6, help="relative tolerance")
-    sim.add_argument("--atol", type=_positive_float, default=1e-6,
+    sim.add_argument("--t1", type=_positive_float, default=API["t1"],
+                     help=f"end time [s] (default {API['t1']:g})")
+    sim.add_argument("--solver", default=API["solver"], choices=SOLVER_NAMES,
+                     help=f"a Kvaerno solver, diffrax's or fused (default {API['solver']})")
+    sim.add_argument("--rtol", type=_positive_float, default=API["rtol"],
+                     help="relative tolerance")
+    sim.add_argument("--atol", type=_positive_float, default=API["atol"],
                      help="absolute tolerance, on the scaled states")
-    sim.add_argument("--friction", default="lugre", choices=_FRICTIONS, help="friction model")
+    sim.add_argument("--friction", default=API["friction"], choices=FRICTION_MODELS,
+                     help="friction model")
     sim.add_argument("--out", metavar="FILE.csv", help="write the trajectory t,x,v,a,z,p2,F,Q")
     sim.add_argument("--plot", metavar="FILE.png", help="plot the trajectory")
     sim.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
@@ -491,7 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "elasticity of the plateau velocity to every parameter.")  # fmt: skip
     st.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     st.add_argument("--all", action="store_true", help="include the regularization constants")
-    st.add_argument("--friction", default="lugre", choices=_FRICTIONS,
+    st.add_argument("--friction", default=API["friction"], choices=FRICTION_MODELS,
                     help="friction model (coulomb and stribeck have no z_plateau)")
     st.add_argument("--json", action="store_true", help="print one JSON object")
     st.set_defaults(func=cmd_steady)

@@ -1,16 +1,18 @@
 """The model's parameters as plain data: names, Table 1 of the paper, units, checks.
 
 Free of JAX, so that processes that only read configs and coordinate (the CLI, a sweep's
-coordinator) start fast; `params.Params` is the pytree the solver uses.
+coordinator) start fast, and of NumPy until a value is checked (the CLI's parser reads the
+names); `params.Params` is the pytree the solver uses.
 """
 
 from __future__ import annotations
 
 import difflib
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 # Public names, in the order of the issue tracker's contract. They are the API, the CLI
 # `--set` names, the config keys and the result columns.
@@ -121,6 +123,8 @@ def physical_problems(values: Mapping[str, Any]) -> list[str]:
 
     `values` maps every name in `ALL_NAMES` to a scalar or an array (a batch of members).
     """
+    import numpy as np
+
     arrays = {name: np.asarray(values[name], dtype=float) for name in ALL_NAMES}
     view = _Namespace(arrays)
     problems = []
@@ -144,6 +148,8 @@ class _Namespace:
 
 
 def _first(values: np.ndarray, mask: np.ndarray) -> str:
+    import numpy as np
+
     bad = values[mask] if values.ndim else values
     first = float(np.ravel(bad)[0])
     where = (

@@ -14,10 +14,12 @@ import diffrax.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
+from ..defaults import API
 from ..model.names import FRICTION_MODELS, check_choice
 
 FUSED_SOLVERS = ("FusedKvaerno3", "FusedKvaerno4", "FusedKvaerno5")  # `fused.py`
@@ -34,6 +36,9 @@ DIFFRAX_KAPPA = 0.01
 class SolverSettings:
     """How a member is integrated (hashable: a static argument of a compiled solve).
 
+    The defaults are the Python API's (`defaults.API`); a config file's `[simulation]`
+    starts from `defaults.CONFIG`.
+
     - `t1`: end time [s]; `n_save`: uniform samples of the trajectory on [0, t1] for
       output (0: none, as in sweeps). Metrics are computed from the solver's own steps.
     - `rtol`, `atol`: tolerances on the scaled states (see `cylinder.state_scale`).
@@ -46,29 +51,28 @@ class SolverSettings:
       stroke (V ≤ 0) before the end-of-stroke event is seen.
     - `gates`: (upper, lower) positions [m] of gate pairs; travel time between each pair.
     - `pcoeff`, `icoeff`: PI step-size control (Söderlind's 0.3/0.3, as diffrax suggests
-      for stiff problems): measured on the four-parameter sweep at rtol 1e-6 against
-      diffrax's default I-control (0/1), 1.2× the members/s and the worst plateau error
-      5e-6 instead of 1.4e-5.
+      for stiff problems), faster and more accurate here than diffrax's default I-control
+      (0/1): `benchmarks/engine_variants.py`.
     - `kappa`: the chord iteration's convergence constant (None: the solver's default).
     """
 
-    t1: float = 2.0
-    solver: str = "Kvaerno5"
-    rtol: float = 1e-6
-    atol: float = 1e-6
-    max_steps: int = 20_000
-    n_save: int = 2001
-    stop_fraction: float = 0.95
-    dt_max: float = 0.05
-    gates: tuple[tuple[float, float], ...] = ((0.05, 0.11),)
-    adjoint: str = "recursive"  # "recursive" (reverse mode) or "forward" (jax.jacfwd)
+    t1: float = API["t1"]
+    solver: str = API["solver"]
+    rtol: float = API["rtol"]
+    atol: float = API["atol"]
+    max_steps: int = API["max_steps"]
+    n_save: int = API["n_save"]
+    stop_fraction: float = API["stop_fraction"]
+    dt_max: float = API["dt_max"]
+    gates: tuple[tuple[float, float], ...] = API["gates"]
+    adjoint: str = API["adjoint"]  # "recursive" (reverse mode) or "forward" (jax.jacfwd)
     # "cylinder" (by the Newton matrix's sparsity), "small" (unrolled 4×4 inverse) or
     # "lu" (lineax LU); see `linsolve.py`.
-    linear_solver: str = "cylinder"
-    friction: str = "lugre"  # a name of `friction.MODELS`
-    pcoeff: float = 0.3
-    icoeff: float = 0.3
-    kappa: float | None = None
+    linear_solver: str = API["linear_solver"]
+    friction: str = API["friction"]  # a name of `friction.MODELS`
+    pcoeff: float = API["pcoeff"]
+    icoeff: float = API["icoeff"]
+    kappa: float | None = API["kappa"]
 
     def __post_init__(self):
         if self.solver not in SOLVER_NAMES:
@@ -116,6 +120,8 @@ class SolverSettings:
 
     def numbers(self) -> Numbers:
         """The values a compiled solve takes as traced inputs."""
+        import numpy as np  # here: the CLI's parser reads this module's names
+
         kappa = self.kappa if self.kappa is not None else DEFAULT_KAPPA.get(
             self.solver, DIFFRAX_KAPPA
         )
@@ -165,5 +171,6 @@ class Numbers(NamedTuple):
     def example(self) -> Numbers:
         """The call signature (`jax.ShapeDtypeStruct` leaves), for `jax.export`."""
         import jax
+        import numpy as np
 
         return Numbers(*(jax.ShapeDtypeStruct(np.shape(x), np.float64) for x in self))

@@ -33,10 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from ..model.names import ALL_NAMES, DEFAULTS, SIGNS, physical_problems, suggest
-from ..solver.columns import NOT_DIFFERENTIABLE, metric_names
-from ..solver.settings import SolverSettings
-from ..sweep.config import (
+from ..config_io import (
     ConfigError,
     check_keys,
     choice,
@@ -44,6 +41,9 @@ from ..sweep.config import (
     parse_base,
     parse_simulation,
 )
+from ..model.names import ALL_NAMES, DEFAULTS, SIGNS, physical_problems, suggest
+from ..solver.columns import NOT_DIFFERENTIABLE, metric_names
+from ..solver.settings import SolverSettings
 from ..uq import distributions as dists
 
 # The paper's Tables 2-4 (five runs each) at the gate pairs `sweeps/calibrate_paper.toml`

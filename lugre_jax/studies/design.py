@@ -25,11 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ..model.params import ALL_NAMES, Params, suggest
-from ..model.steady import steady_velocity
-from ..solver.member import run_member
-from ..solver.settings import SolverSettings
-from ..sweep.config import (
+from ..config_io import (
     ConfigError,
     check_keys,
     choice,
@@ -38,6 +34,10 @@ from ..sweep.config import (
     parse_simulation,
     read_toml,
 )
+from ..model.params import ALL_NAMES, Params, suggest
+from ..model.steady import steady_velocity
+from ..solver.member import run_member
+from ..solver.settings import SolverSettings
 
 KINDS = ("calibrate", "target", "robust", "bayes")
 # Kinds with a module of their own: `load(path, raw) -> config` (whose `kind` names it) and

@@ -35,6 +35,12 @@ from typing import Any
 
 import numpy as np
 
+from ..config_io import (
+    ConfigError,
+    check_keys,
+    choice,
+    number,
+)
 from ..model.names import ALL_NAMES, SIGNS, suggest
 from ..solver.columns import (
     DERIVED_METRICS,
@@ -44,14 +50,7 @@ from ..solver.columns import (
     metric_names,
 )
 from ..sweep import queue, sampling
-from ..sweep.config import (
-    ConfigError,
-    SweepConfig,
-    check_keys,
-    choice,
-    number,
-    parse_config,
-)
+from ..sweep.config import SweepConfig, parse_config
 from ..sweep.executors import IN_FLIGHT
 from ..sweep.session import Rows, SessionSpec
 from ..sweep.uncertainty import json_safe

@@ -7,17 +7,27 @@ Every check happens here, before any work or any file is written; a problem rais
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import hashlib
 import json
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
-from ..model.names import ALL_NAMES, DEFAULTS, FRICTION_MODELS, SIGNS, physical_problems, suggest
+from .. import defaults
+from ..config_io import (  # noqa: F401 - ConfigError, parse_base: the sweep config's too
+    SIMULATION_KEYS,
+    ConfigError,
+    check_keys,
+    choice,
+    number,
+    parse_base,
+    parse_simulation,
+    read_toml,
+    strings,
+)
+from ..model.names import ALL_NAMES, DEFAULTS, SIGNS, suggest
 from ..solver.columns import DERIVED_METRICS, NOT_DIFFERENTIABLE, metric_names
-from ..solver.settings import SOLVER_NAMES, SolverSettings
+from ..solver.settings import SolverSettings
 from ..uq import distributions as dists
 from ..uq.copula import CorrelationError, validate_pairs
 
@@ -34,25 +44,13 @@ _PARAM_KEYS = ("dist", "low", "high", "scale", "values", "count", "mean", "sd", 
 # Methods that draw points in the unit cube (mapped through each parameter's inverse CDF)
 # and can be extended by `--extend` (`sweep/extend.py`).
 DRAWN = ("random", "lhs", "sobol")
-_SIMULATION_KEYS = (
-    "t1", "rtol", "atol", "solver", "max_steps", "gates", "n_save", "dt_max", "stop_fraction",
-    "friction",
-)  # fmt: skip
+_SIMULATION_KEYS = SIMULATION_KEYS
 _EXECUTION_KEYS = ("batching", "width", "segment", "chunk_size", "workers", "order",
                    "retry_max_steps")  # fmt: skip
 _SENSITIVITY_KEYS = ("metrics", "wrt", "global")
 GLOBAL_METHODS = ("sobol",)
 RETRY_WIDTH = 16  # slots of the second pass (members out of steps): few members, slow ones
 RETRY_SEGMENT = 256
-
-
-class ConfigError(ValueError):
-    """A bad sweep config: the message names the file and the key."""
-
-    def __init__(self, path: Path | str, key: str, message: str):
-        self.path, self.key = str(path), key
-        where = f"{path}: {key}: " if key else f"{path}: "
-        super().__init__(where + message)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +88,8 @@ class Limit:
 
 @dataclasses.dataclass(frozen=True)
 class Execution:
-    """How the members are run (docs/sweeps.md has the measured defaults).
+    """How the members are run (the defaults: `defaults.EXECUTION`, measured in
+    docs/performance.md).
 
     - `batching`: "slots" (continuous batching: `width` slots, each refilled with the next
       member as soon as its member ends) or "chunks" (`chunk_size` members per vmapped
@@ -102,13 +101,13 @@ class Execution:
       `simulation.max_steps` in the first pass (0 = no retry).
     """
 
-    batching: str = "slots"
-    width: int = 256
-    segment: int = 2048
-    chunk_size: int = 256
-    workers: int = 2
-    order: str = "cost"
-    retry_max_steps: int = 50_000
+    batching: str = defaults.EXECUTION["batching"]
+    width: int = defaults.EXECUTION["width"]
+    segment: int = defaults.EXECUTION["segment"]
+    chunk_size: int = defaults.EXECUTION["chunk_size"]
+    workers: int = defaults.EXECUTION["workers"]
+    order: str = defaults.EXECUTION["order"]
+    retry_max_steps: int = defaults.EXECUTION["retry_max_steps"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,34 +205,6 @@ class SweepConfig:
         return hashlib.sha256(text.encode()).hexdigest()
 
 
-def check_keys(path, prefix: str, table: dict, allowed: tuple[str, ...]) -> None:
-    for key in table:
-        if key not in allowed:
-            close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.5)
-            hint = f" (did you mean '{close[0]}'?)" if close else ""
-            raise ConfigError(
-                path, f"{prefix}{key}", f"unknown key{hint}; allowed: {', '.join(allowed)}"
-            )
-
-
-def choice(path, key: str, value: Any, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        close = difflib.get_close_matches(str(value), choices, n=1)
-        hint = f" (did you mean '{close[0]}'?)" if close else ""
-        raise ConfigError(path, key, f"unknown value {value!r}{hint}; one of {', '.join(choices)}")
-    return value
-
-
-def number(path, key: str, value: Any, *, integer: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(path, key, f"must be a number, got {value!r}")
-    if integer and not (isinstance(value, int) or float(value).is_integer()):
-        raise ConfigError(path, key, f"must be a whole number, got {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(path, key, f"must be finite, got {value!r}")
-    return int(value) if integer else float(value)
-
-
 def _param_spec(path, name: str, table: Any, method: str) -> ParamSpec:
     key = f"params.{name}"
     if name not in ALL_NAMES:
@@ -319,48 +290,6 @@ def _distribution_spec(path, name: str, table: dict, method: str) -> ParamSpec:
     return spec
 
 
-def parse_simulation(path, table: dict) -> SolverSettings:
-    check_keys(path, "simulation.", table, _SIMULATION_KEYS)
-    kw: dict[str, Any] = {}
-    for key in ("t1", "rtol", "atol", "dt_max", "stop_fraction"):
-        if key in table:
-            kw[key] = number(path, f"simulation.{key}", table[key])
-    for key in ("max_steps", "n_save"):
-        if key in table:
-            kw[key] = number(path, f"simulation.{key}", table[key], integer=True)
-    if "solver" in table:
-        kw["solver"] = choice(path, "simulation.solver", table["solver"], SOLVER_NAMES)
-    if "friction" in table:
-        kw["friction"] = choice(path, "simulation.friction", table["friction"], FRICTION_MODELS)
-    if "gates" in table:
-        gates = table["gates"]
-        ok = isinstance(gates, list) and all(isinstance(g, list) and len(g) == 2 for g in gates)
-        if not ok:
-            raise ConfigError(
-                path, "simulation.gates", "must be a list of [upper, lower] pairs [m]"
-            )
-        kw["gates"] = tuple(
-            (number(path, "simulation.gates", a), number(path, "simulation.gates", b))
-            for a, b in gates
-        )
-    # Sweep defaults, chosen by `benchmarks/` on the four-parameter ranges: Kvaerno4 at
-    # rtol = atol = 1e-6 is the cheapest variant whose worst v(t1) error against a tight
-    # reference stays below 1e-5 (FusedKvaerno3 costs 1.3×, FusedKvaerno5 1.7×), written
-    # out as one fused step (`fused.py`: the same method, compiled faster). No uniform
-    # samples: metrics come from the solver's steps. The first pass bounds a stuck
-    # member's cost; its budget of 2048 steps (the four-parameter members need at most
-    # ~1500 at t1 = 2 s) measured 1.1× the members/s of 4096, since every metric reduces
-    # over the (max_steps + 1) saved steps; members that need more are retried with
-    # `retry_max_steps`.
-    kw.setdefault("solver", "FusedKvaerno4")
-    kw.setdefault("n_save", 0)
-    kw.setdefault("max_steps", 2048)
-    try:
-        return SolverSettings(**kw)
-    except ValueError as exc:
-        raise ConfigError(path, "simulation", str(exc)) from None
-
-
 LIMITS = (("width", 8, 4096), ("segment", 1, 65_536), ("chunk_size", 1, 4096),
           ("workers", 0, 1024), ("retry_max_steps", 0, 10_000_000))  # fmt: skip
 
@@ -381,11 +310,12 @@ def _execution(path, table: dict) -> Execution:
     if "order" in table:
         kw["order"] = choice(path, "execution.order", table["order"], ORDERS)
     # Each batching reads its own size: the other's would be silently ignored.
-    unused = {"slots": "chunk_size", "chunks": "width"}[kw.get("batching", "slots")]
+    batching = kw.get("batching", defaults.EXECUTION["batching"])
+    unused = {"slots": "chunk_size", "chunks": "width"}[batching]
     if unused in table:
         used = "width" if unused == "chunk_size" else "chunk_size"
         raise ConfigError(path, f"execution.{unused}", f"is not used with batching = "
-                          f"'{kw.get('batching', 'slots')}', which runs {used} members at "
+                          f"'{batching}', which runs {used} members at "
                           "once")  # fmt: skip
     return Execution(**kw)
 
@@ -393,12 +323,13 @@ def _execution(path, table: dict) -> Execution:
 def _sensitivity(path, table: dict, settings: SolverSettings, method: str, varied, table_file):
     check_keys(path, "sensitivity.", table, _SENSITIVITY_KEYS)
     allowed = tuple(m for m in metric_names(settings) if m not in NOT_DIFFERENTIABLE)
-    metrics = _strings(path, "sensitivity.metrics", table.get("metrics", ["v_plateau"]),
-                       "metric names")  # fmt: skip
+    metrics = strings(path, "sensitivity.metrics",
+                      table.get("metrics", list(defaults.SENSITIVITY["metrics"])),
+                      "metric names")  # fmt: skip
     for name in metrics:
         choice(path, "sensitivity.metrics", name, allowed)
     if "wrt" in table:
-        wrt = _strings(path, "sensitivity.wrt", table["wrt"], "parameters")
+        wrt = strings(path, "sensitivity.wrt", table["wrt"], "parameters")
         for name in wrt:
             if name not in ALL_NAMES:
                 raise ConfigError(
@@ -465,35 +396,6 @@ def _spec(path, table: Any, settings: SolverSettings) -> tuple[Limit, ...]:
     return tuple(limits)
 
 
-def _strings(path, key: str, value: Any, what: str) -> list[str]:
-    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
-        raise ConfigError(path, key, f"must be a non-empty list of {what}, got {value!r}")
-    return value
-
-
-def read_toml(path: Path) -> dict[str, Any]:
-    """The parsed TOML file; a missing file or a syntax error is a `ConfigError`."""
-    try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(path, "", "file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "", f"TOML syntax error: {exc}") from None
-
-
-def parse_base(path, raw: dict[str, Any]) -> dict[str, float]:
-    """The `[base]` overrides of Table 1, checked by name and as a physical member."""
-    base = {}
-    for name, value in raw.get("base", {}).items():
-        if name not in ALL_NAMES:
-            raise ConfigError(path, f"base.{name}", f"unknown parameter{suggest(name)}")
-        base[name] = number(path, f"base.{name}", value)
-    problems = physical_problems({**DEFAULTS, **base})
-    if problems:
-        raise ConfigError(path, "base", problems[0])
-    return base
-
-
 def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> SweepConfig:
     """Read and validate a sweep config (TOML).
 
@@ -516,8 +418,8 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
             raise ConfigError(path, table, "must be a table")
     sweep = raw.get("sweep", {})
     check_keys(path, "sweep.", sweep, _SWEEP_KEYS)
-    method = choice(path, "sweep.method", sweep.get("method", "sobol"), METHODS)
-    seed = number(path, "sweep.seed", sweep.get("seed", 0), integer=True)
+    method = choice(path, "sweep.method", sweep.get("method", defaults.SWEEP["method"]), METHODS)
+    seed = number(path, "sweep.seed", sweep.get("seed", defaults.SWEEP["seed"]), integer=True)
     if not 0 <= seed < 2**63:
         raise ConfigError(path, "sweep.seed", f"must be a whole number ≥ 0, got {seed}")
 

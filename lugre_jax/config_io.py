@@ -1,0 +1,122 @@
+"""What every TOML config shares: its errors, the checks of its values, `[base]` and
+`[simulation]`.
+
+Below both the sweep config (`sweep/config.py`) and the design studies (`studies/`), which
+read the same tables the same way; above `solver/`, whose `SolverSettings` a
+`[simulation]` table becomes. A problem raises `ConfigError` with the file and the key.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from . import defaults
+from .model.names import ALL_NAMES, DEFAULTS, FRICTION_MODELS, physical_problems, suggest
+from .solver.settings import SOLVER_NAMES, SolverSettings
+
+SIMULATION_KEYS = (
+    "t1", "rtol", "atol", "solver", "max_steps", "gates", "n_save", "dt_max", "stop_fraction",
+    "friction",
+)  # fmt: skip
+
+
+class ConfigError(ValueError):
+    """A bad config: the message names the file and the key."""
+
+    def __init__(self, path: Path | str, key: str, message: str):
+        self.path, self.key = str(path), key
+        where = f"{path}: {key}: " if key else f"{path}: "
+        super().__init__(where + message)
+
+
+def check_keys(path, prefix: str, table: dict, allowed: tuple[str, ...]) -> None:
+    for key in table:
+        if key not in allowed:
+            close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.5)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ConfigError(
+                path, f"{prefix}{key}", f"unknown key{hint}; allowed: {', '.join(allowed)}"
+            )
+
+
+def choice(path, key: str, value: Any, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        close = difflib.get_close_matches(str(value), choices, n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise ConfigError(path, key, f"unknown value {value!r}{hint}; one of {', '.join(choices)}")
+    return value
+
+
+def number(path, key: str, value: Any, *, integer: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(path, key, f"must be a number, got {value!r}")
+    if integer and not (isinstance(value, int) or float(value).is_integer()):
+        raise ConfigError(path, key, f"must be a whole number, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(path, key, f"must be finite, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def strings(path, key: str, value: Any, what: str) -> list[str]:
+    """A non-empty list of strings (`what` names them in the error)."""
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise ConfigError(path, key, f"must be a non-empty list of {what}, got {value!r}")
+    return value
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """The parsed TOML file; a missing file or a syntax error is a `ConfigError`."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(path, "", "file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "", f"TOML syntax error: {exc}") from None
+
+
+def parse_base(path, raw: dict[str, Any]) -> dict[str, float]:
+    """The `[base]` overrides of Table 1, checked by name and as a physical member."""
+    base = {}
+    for name, value in raw.get("base", {}).items():
+        if name not in ALL_NAMES:
+            raise ConfigError(path, f"base.{name}", f"unknown parameter{suggest(name)}")
+        base[name] = number(path, f"base.{name}", value)
+    problems = physical_problems({**DEFAULTS, **base})
+    if problems:
+        raise ConfigError(path, "base", problems[0])
+    return base
+
+
+def parse_simulation(path, table: dict) -> SolverSettings:
+    """`[simulation]` as `SolverSettings`: what it gives, else `defaults.CONFIG`."""
+    check_keys(path, "simulation.", table, SIMULATION_KEYS)
+    kw: dict[str, Any] = {}
+    for key in ("t1", "rtol", "atol", "dt_max", "stop_fraction"):
+        if key in table:
+            kw[key] = number(path, f"simulation.{key}", table[key])
+    for key in ("max_steps", "n_save"):
+        if key in table:
+            kw[key] = number(path, f"simulation.{key}", table[key], integer=True)
+    if "solver" in table:
+        kw["solver"] = choice(path, "simulation.solver", table["solver"], SOLVER_NAMES)
+    if "friction" in table:
+        kw["friction"] = choice(path, "simulation.friction", table["friction"], FRICTION_MODELS)
+    if "gates" in table:
+        gates = table["gates"]
+        ok = isinstance(gates, list) and all(isinstance(g, list) and len(g) == 2 for g in gates)
+        if not ok:
+            raise ConfigError(
+                path, "simulation.gates", "must be a list of [upper, lower] pairs [m]"
+            )
+        kw["gates"] = tuple(
+            (number(path, "simulation.gates", a), number(path, "simulation.gates", b))
+            for a, b in gates
+        )
+    try:
+        return SolverSettings(**{**defaults.CONFIG, **kw})
+    except ValueError as exc:
+        raise ConfigError(path, "simulation", str(exc)) from None
