@@ -55,8 +55,7 @@ if path == "slots":
                numbers.example(), jax.ShapeDtypeStruct((), jnp.bool_))
     fn = slot_loop.build(layout)
 else:
-    from lugre_jax.compiled import columns_example
-    from lugre_jax.model.params import Params
+    from lugre_jax.model.params import Params, columns_example
     from lugre_jax.solver.member import member_metrics
     example = (columns_example((256,)), numbers.example())
     fn = lambda c, n: jax.vmap(lambda p: member_metrics(p, structure, n))(Params(**c))

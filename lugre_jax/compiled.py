@@ -47,9 +47,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
 
-import numpy as np
-
-from .model.names import ALL_NAMES
 from .runtime import cache_dir, write_atomic
 
 
@@ -134,6 +131,21 @@ def register_namedtuples(*types: type) -> None:
             _registered.add(cls)
 
 
+def _namedtuple_types(tree) -> set[type]:
+    """The NamedTuple types in `tree` (nested tuples, lists and dicts): an exported
+    function's arguments of these types need `register_namedtuples`."""
+    found, todo = set(), [tree]
+    while todo:
+        node = todo.pop()
+        if isinstance(node, tuple) and hasattr(type(node), "_fields"):
+            found.add(type(node))
+        if isinstance(node, tuple | list):
+            todo.extend(node)
+        elif isinstance(node, dict):
+            todo.extend(node.values())
+    return found
+
+
 class SharedExports(Protocol):
     """Exports shared beyond this machine (a Dask cluster's scheduler): `lock(name)` is a
     context manager held by one process of the cluster at a time; `get(name)` the
@@ -190,9 +202,7 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
 
     if not exportable():
         return jax.jit(build())
-    from .solver.settings import Numbers
-
-    register_namedtuples(Numbers)
+    register_namedtuples(*_namedtuple_types(example))
     path = export_path(name, key)
     executable = _executable_path(path)
     try:
@@ -329,10 +339,3 @@ def _compiled(traced, example, name: str, *, fresh: bool = False):
 
     call.__name__ = call.__qualname__ = name.replace("-", "_")
     return jax.jit(call).lower(*example).compile(_FRESH if fresh else None)
-
-
-def columns_example(shape) -> dict:
-    """The signature of a {parameter name: float64 array of `shape`} argument."""
-    import jax
-
-    return {name: jax.ShapeDtypeStruct(shape, np.float64) for name in ALL_NAMES}

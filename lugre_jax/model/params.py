@@ -28,7 +28,7 @@ from .names import (
 
 __all__ = ["ALL_NAMES", "DEFAULTS", "DESCRIPTIONS", "PARAM_NAMES", "REGULARIZATION_NAMES",
            "UNITS", "ParameterError", "Params", "check_name", "parse_assignment",
-           "physical_problems", "suggest"]  # fmt: skip
+           "columns_example", "physical_problems", "suggest"]  # fmt: skip
 
 
 def _is_concrete(x: Any) -> bool:
@@ -82,3 +82,9 @@ class Params(eqx.Module):
         return base.replace(**dict(values))
 
 
+def columns_example(shape) -> dict[str, jax.ShapeDtypeStruct]:
+    """The signature of a {parameter name: float64 array of `shape`} argument, the
+    columns that `Params(**columns)` takes: an exported solve's example (`compiled.py`)."""
+    import numpy as np
+
+    return {name: jax.ShapeDtypeStruct(shape, np.float64) for name in ALL_NAMES}

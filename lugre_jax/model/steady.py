@@ -113,8 +113,8 @@ def steady_summary(values: dict[str, float], names: tuple[str, ...],
     `z_plateau` is NaN for a friction model without bristle state."""
     import numpy as np
 
-    from ..compiled import columns_example, exported
-    from .params import ALL_NAMES
+    from ..compiled import exported
+    from .params import ALL_NAMES, columns_example
 
     fn = exported("steady", lambda: lambda columns: summary(Params(**columns), names, friction),
                   (columns_example(()),), (names, friction))  # fmt: skip

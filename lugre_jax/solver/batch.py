@@ -9,8 +9,8 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from ..compiled import columns_example, exported
-from ..model.params import ALL_NAMES, Params, check_name
+from ..compiled import exported
+from ..model.params import ALL_NAMES, Params, check_name, columns_example
 from .member import member_metrics, run_member
 from .settings import Numbers, SolverSettings, Structure
 

@@ -7,8 +7,8 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-from ..compiled import columns_example, exported
-from ..model.params import Params
+from ..compiled import exported
+from ..model.params import Params, columns_example
 from . import metrics as metrics_mod
 from .columns import metric_names
 from .settings import Numbers, SolverSettings, Structure
