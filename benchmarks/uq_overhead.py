@@ -34,42 +34,19 @@ import time
 import tomllib
 from pathlib import Path
 
+from lugre_jax.bench.members import config_text
 from lugre_jax.sweep.provenance import cpu_model
 
 ROOT = Path(__file__).resolve().parents[1]
 TOLERANCES = ROOT / "sweeps" / "tolerances.toml"
-BOX = """
-[sweep]
-method = "sobol"
-n = {n}
-seed = 0
-[params.m]
-low = 40.0
-high = 120.0
-[params.C]
-low = 0.25e-6
-high = 0.45e-6
-[params.E]
-low = 3e7
-high = 1e9
-scale = "log"
-[params.sigma0]
-low = 1e5
-high = 1e7
-scale = "log"
-[simulation]
-t1 = 2.0
-[sensitivity]
-metrics = ["v_plateau", "v_peak"]
-wrt = ["m", "C", "E", "sigma0"]
-"""
 
 
 def _configs(directory: Path, members: int) -> dict[str, Path]:
     tolerances = TOLERANCES.read_text().replace("n = 4096", f"n = {members}")
     assert f"n = {members}" in tolerances
     paths = {"box": directory / "box.toml", "tolerances": directory / "tolerances.toml"}
-    paths["box"].write_text(BOX.format(n=members))
+    paths["box"].write_text(config_text(members, t1=2.0, sensitivity=True,
+                                        metrics=("v_plateau", "v_peak")))
     paths["tolerances"].write_text(tolerances)
     return paths
 

@@ -1,26 +1,26 @@
-"""The benchmark's members: the four-parameter ranges of `sweeps/four_params.toml`, as
-configs (TOML files both the project and the CVODES peer read) and as arrays."""
+"""The benchmark's members: the four-parameter ranges of the main job,
+`sweeps/four_params.toml` (their one definition), as configs (TOML files both the project
+and the CVODES peer read) and as arrays."""
 
 from __future__ import annotations
 
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
 
 T1 = 1.5
-RANGES = {
-    "m": {"low": 40.0, "high": 120.0},
-    "C": {"low": 0.25e-6, "high": 0.45e-6},
-    "E": {"low": 3e7, "high": 1e9, "scale": "log"},
-    "sigma0": {"low": 1e5, "high": 1e7, "scale": "log"},
-}
+MAIN_JOB = Path(__file__).resolve().parents[2] / "sweeps" / "four_params.toml"
+# {name: {"low", "high"[, "scale"]}}: the main job's [params] (the bench runs in a checkout)
+RANGES: dict[str, dict] = tomllib.loads(MAIN_JOB.read_text())["params"]
 WRT = tuple(RANGES)  # the sensitivity sweeps' parameters
 
 
 def config_text(n: int, *, sensitivity: bool = False, t1: float = T1, method: str = "sobol",
-                execution: dict | None = None, simulation: dict | None = None) -> str:  # fmt: skip
-    """A sweep config of `n` members over the ranges (d v_plateau / d `WRT` if asked), with
+                execution: dict | None = None, simulation: dict | None = None,
+                metrics: tuple[str, ...] = ("v_plateau",)) -> str:  # fmt: skip
+    """A sweep config of `n` members over the ranges (d `metrics` / d `WRT` if asked), with
     `simulation` and `execution` keys beside t1."""
     lines = ["[sweep]", f'method = "{method}"', f"n = {n}", "seed = 0"]
     for name, spec in RANGES.items():
@@ -33,7 +33,8 @@ def config_text(n: int, *, sensitivity: bool = False, t1: float = T1, method: st
         lines += ["", "[execution]", *(f"{k} = {v!r}" for k, v in execution.items())]
     if sensitivity:
         quoted = ", ".join(f'"{p}"' for p in WRT)
-        lines += ["", "[sensitivity]", 'metrics = ["v_plateau"]', f"wrt = [{quoted}]"]
+        listed = ", ".join(f'"{m}"' for m in metrics)
+        lines += ["", "[sensitivity]", f"metrics = [{listed}]", f"wrt = [{quoted}]"]
     return "\n".join(lines).replace("'", '"') + "\n"
 
 

@@ -57,14 +57,6 @@ NAMES: tuple[str, ...] = (
     "Fs", "Fc", "vs", "n", "A2", "V0", "g", "v_reg", "p_reg",
 )  # fmt: skip
 
-# Four-parameter ranges of the project's sweeps: (name, low, high, log-uniform?).
-FOUR_PARAM_RANGES: tuple[tuple[str, float, float, bool], ...] = (
-    ("m", 40.0, 120.0, False),
-    ("C", 0.25e-6, 0.45e-6, False),
-    ("E", 3e7, 1e9, True),
-    ("sigma0", 1e5, 1e7, True),
-)
-
 MAX_NUM_STEPS = 100_000
 
 
@@ -395,24 +387,3 @@ def solve_members_sensitivity_parallel(
         _solve_matrix_sensitivity, matrix, (t1, rtol, atol, wrt), processes, pool,
         parts_per_process,
     )  # fmt: skip
-
-
-def four_param_members(n: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """`n` scrambled Sobol points over the four-parameter ranges (m, C linear; E, σ0 log-uniform).
-
-    The points are the first `n` of `scipy.stats.qmc.Sobol(d=4, seed=seed)`, columns in the
-    order m, C, E, sigma0.
-    """
-    from scipy.stats import qmc  # here: scipy.stats takes ~1 s to import in every worker
-
-    sampler = qmc.Sobol(d=len(FOUR_PARAM_RANGES), scramble=True, seed=seed)
-    # random_base2 gives the same leading points as random(n) without the warning that n is
-    # not a power of two.
-    unit = sampler.random_base2(max(0, int(np.ceil(np.log2(max(n, 1))))))[:n]
-    members = {}
-    for j, (name, low, high, log) in enumerate(FOUR_PARAM_RANGES):
-        if log:
-            members[name] = np.exp(np.log(low) + unit[:, j] * (np.log(high) - np.log(low)))
-        else:
-            members[name] = low + unit[:, j] * (high - low)
-    return members
