@@ -222,7 +222,7 @@ def cmd_sweep(args) -> int:
         if local is not None:
             local.close()
         raise
-    from .sweep import run_sweep
+    from .studies.sweep_outputs import run_sweep  # the engine's, with its figure
 
     try:
         result = run_sweep(config, args.out, resume=args.resume, replace=args.replace,

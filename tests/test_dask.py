@@ -18,7 +18,8 @@ import pytest
 from distributed import Client, Security
 
 from lugre_jax.runtime import SOLVER_XLA_FLAGS
-from lugre_jax.sweep import load_config, run_sweep
+from lugre_jax.studies.sweep_outputs import run_sweep
+from lugre_jax.sweep import load_config
 from lugre_jax.sweep.dask_executor import DaskExecutor, SchedulerError
 from lugre_jax.sweep.executors import InProcess
 

@@ -15,6 +15,7 @@ from lugre_jax.compiled import export_path
 from lugre_jax.model.reference import solve_reference
 from lugre_jax.solver import slots
 from lugre_jax.solver.member import member_metrics
+from lugre_jax.studies.sweep_outputs import run_sweep
 
 BASE = SolverSettings(t1=1.0, solver="FusedKvaerno3", n_save=0)
 VARIANTS = {
@@ -109,7 +110,7 @@ def test_a_sweep_after_a_new_t1_compiles_nothing(tmp_path, monkeypatch):
     for i, (t1, rtol) in enumerate(((1.0, 1e-6), (0.7, 2e-6), (1.0, 1e-6))):
         config = tmp_path / f"sweep{i}.toml"
         config.write_text(text.format(t1=t1, rtol=rtol))
-        result = sweep.run_sweep(sweep.load_config(config), tmp_path / f"out{i}",
+        result = run_sweep(sweep.load_config(config), tmp_path / f"out{i}",
                                  progress=False, plots=False)  # fmt: skip
         assert (result.table["status"] == "ok").all()
         assert np.allclose(result.table["t_end"], t1, rtol=1e-12)
@@ -130,7 +131,7 @@ def test_a_sweep_after_a_new_t1_compiles_nothing(tmp_path, monkeypatch):
         p.unlink()
     origins = []
     for i in (3, 4):
-        result = sweep.run_sweep(sweep.load_config(tmp_path / "sweep0.toml"), tmp_path /
+        result = run_sweep(sweep.load_config(tmp_path / "sweep0.toml"), tmp_path /
                                  f"out{i}", progress=False, plots=False)  # fmt: skip
         run = json.loads((tmp_path / f"out{i}" / "run.json").read_text())
         (worker,) = run["executor"]["per_worker"].values()
@@ -142,7 +143,7 @@ def test_a_sweep_after_a_new_t1_compiles_nothing(tmp_path, monkeypatch):
     # used as it is.
     for p in cache.rglob("*.xla"):
         p.unlink()
-    result = sweep.run_sweep(sweep.load_config(tmp_path / "sweep0.toml"), tmp_path / "out5",
+    result = run_sweep(sweep.load_config(tmp_path / "sweep0.toml"), tmp_path / "out5",
                              progress=False, plots=False)  # fmt: skip
     run = json.loads((tmp_path / "out5" / "run.json").read_text())
     (worker,) = run["executor"]["per_worker"].values()

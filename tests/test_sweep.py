@@ -16,7 +16,8 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
-from lugre_jax.sweep import ConfigError, load_config, members, run_sweep
+from lugre_jax.studies.sweep_outputs import run_sweep
+from lugre_jax.sweep import ConfigError, load_config, members
 from lugre_jax.sweep.executors import InProcess
 from lugre_jax.sweep.store import StoreError
 from lugre_jax.sweep.workers import READY_WAIT

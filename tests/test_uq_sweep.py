@@ -14,7 +14,8 @@ from test_sweep import SMALL, _cli, _wait_for_parts
 
 from lugre_jax import cli
 from lugre_jax.studies.report import write_report
-from lugre_jax.sweep import load_config, members, run_sweep
+from lugre_jax.studies.sweep_outputs import run_sweep
+from lugre_jax.sweep import load_config, members
 from lugre_jax.sweep.executors import InProcess
 
 UNCERTAIN = """

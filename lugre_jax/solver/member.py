@@ -8,6 +8,7 @@ import jax
 import numpy as np
 
 from ..compiled import exported
+from ..defaults import API
 from ..model.params import Params, columns_example
 from . import metrics as metrics_mod
 from .columns import metric_names
@@ -73,7 +74,8 @@ def member_simulator(structure: Structure, numbers: Numbers):
     return _simulators[structure]
 
 
-def simulate(params: Params | None = None, t1: float = 2.0, **settings: Any) -> SimulationResult:
+def simulate(params: Params | None = None, t1: float = API["t1"],
+             **settings: Any) -> SimulationResult:  # fmt: skip
     """Simulate one member from rest to `t1` [s].
 
     **Arguments:** `params` (default: Table 1); `t1`; any other `SolverSettings` field

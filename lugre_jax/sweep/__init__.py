@@ -1,4 +1,5 @@
-"""Sweeps: config → members → chunks → solve → metrics → store → plots.
+"""Sweeps: config → members → chunks → solve → metrics → store → table (the figure of a
+sweep is drawn above this layer: `studies/sweep_outputs.py`).
 
 Names are imported on first use (PEP 562): a worker process imports `sweep.workers` and
 `sweep.session` only, not pandas' and SciPy's share of the engine, so it starts sooner.

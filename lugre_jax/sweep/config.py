@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import defaults
-from ..config_io import (  # noqa: F401 - ConfigError, parse_base: the sweep config's too
+from ..config_io import (
     SIMULATION_KEYS,
     ConfigError,
     check_keys,

@@ -1,8 +1,10 @@
 """The sweep engine: config → members → segments → solve (executor) → rows → store → table
-→ plots, in bounded memory for a sweep of any size.
+and run facts, in bounded memory for a sweep of any size.
 
 This process coordinates and imports no JAX: the members are generated, ordered and
-handed out a block at a time, and each worker's rows are saved as they come back.
+handed out a block at a time, and each worker's rows are saved as they come back. What is
+made of the table beyond its summary (the figure, global indices) is the caller's
+`finish` (`studies/sweep_outputs.py`): the engine draws nothing.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -27,7 +29,7 @@ from .executors import IN_FLIGHT, Executor, InProcess
 from .provenance import provenance
 from .session import Rows, SessionSpec
 from .size import check_size
-from .store import SweepStore, atomic_write_json, writing
+from .store import SweepStore
 
 
 class SweepInterrupted(Exception):
@@ -46,6 +48,15 @@ class SweepResult:
     table: Any  # pandas.DataFrame, or None when the results are a partitioned dataset
     run: dict[str, Any]
     store: SweepStore
+
+
+class Finish(Protocol):
+    """What a caller makes of a solved sweep before its run.json is written: called with
+    the sweep's config (as run: extended, or as held) and its result, whose `run` it may
+    add to (`seconds`, `notes`: saved in run.json). It may have a `preload()` method too,
+    which imports what it needs (called in the background during the solve)."""
+
+    def __call__(self, config: SweepConfig, result: SweepResult) -> None: ...
 
 
 def session_spec(config: SweepConfig, *, retry: bool = False) -> SessionSpec:
@@ -106,18 +117,19 @@ def _save(store: SweepStore, pass_name: str, rows: Rows) -> None:
     store.write_part(pass_name, columns)  # WriteFailed where the disk refuses it
 
 
-def _preload(plots: bool) -> None:
+def _preload(finish) -> None:
     """Import, in the background, what the sweep needs once solved (pyarrow for its parts,
-    pandas for its table, matplotlib for its figure: ~0.7 s of CPU), while the workers
-    start (a core is idle while JAX is imported) or solve: else it all comes after them."""
+    pandas for its table, and what `finish` needs, matplotlib for a figure: ~0.7 s of CPU),
+    while the workers start (a core is idle while JAX is imported) or solve: else it all
+    comes after them."""
 
     def run() -> None:
         import pandas  # noqa: F401
         import pyarrow.parquet  # noqa: F401
         import scipy.special  # noqa: F401 - the summary's intervals
 
-        if plots:
-            from .. import plots as plots_mod  # noqa: F401
+        if (preload := getattr(finish, "preload", None)) is not None:
+            preload()
 
     threading.Thread(target=run, name="lugre-jax-preload", daemon=True).start()
 
@@ -174,10 +186,13 @@ def run_sweep(
     replace: bool = False,
     executor: Executor | None = None,
     progress: bool = True,
-    plots: bool = True,
     extend: int = 0,
+    finish: Finish | None = None,
 ) -> SweepResult:
-    """Run every member of `config` into `out_dir` (see `store.py` for the layout).
+    """Run every member of `config` into `out_dir` (see `store.py` for the layout): the
+    table, its summary and run.json; `finish` (e.g. `studies.sweep_outputs.SweepOutputs`:
+    the figure, global indices) is called before run.json is written. A `finish` with a
+    `preload()` method has it called in the background while the members are solved.
 
     `resume`: continue the sweep of this config that `out_dir` holds; `replace`: remove
     the sweep `out_dir` holds (with `resume`: only one of another config) and start over;
@@ -233,7 +248,7 @@ def run_sweep(
         base = config.base_values()
         stats = _Stats()
         bar = _Progress(members, already, progress)
-        _preload(plots)
+        _preload(finish)
         solve_started = time.perf_counter()
         setup_seconds = solve_started - t0
         retried = 0
@@ -297,43 +312,26 @@ def run_sweep(
             "executor": executor.describe(),
             **provenance(),
         }
-        sens = config.sensitivity
         # A table too large for memory is a partitioned dataset, and table is None.
         notes = run["notes"] = []
-        if table is None and (plots or (sens is not None and sens.global_method)):
-            notes.append(f"the table is a partitioned dataset ({where}), too large to load "
-                         "here at once: no plots and no global indices were made")  # fmt: skip
-        if sens is not None and sens.global_method and table is not None:
-            from ..studies.global_sensitivity import analyse
-
-            atomic_write_json(store.global_path, analyse(table, config))
-        plot_seconds = 0.0
-        if plots and table is not None:
-            plot_started = time.perf_counter()
-            from .. import plots as plots_mod
-
-            figure = store.plots_dir / "sweep.png"
-            with writing(figure):  # matplotlib writes it: a full disk is an OSError there
-                plots_mod.sweep_figure(table, sampling.varied_names(config), figure,
-                                       log_names=_log_names(config),
-                                       sensitivity=config.sensitivity)  # fmt: skip
-            plot_seconds = time.perf_counter() - plot_started
         summary_started = time.perf_counter()
         if table is not None:
             run.update(uncertainty.summarize(table, config, extend_mod.stages(store)))
         elif config.spec:
             notes.append("no summary and no spec probabilities were computed: the table is "
                          "a partitioned dataset")  # fmt: skip
-        summary_seconds = time.perf_counter() - summary_started
-        run["seconds"] = {
-            "setup": setup_seconds, "solve": solve_seconds, "assemble": assemble_seconds,
-            "plots": plot_seconds, "summary": summary_seconds, "total": time.perf_counter() - t0,
-        }  # fmt: skip
+        run["seconds"] = {"setup": setup_seconds, "solve": solve_seconds,
+                          "assemble": assemble_seconds,
+                          "summary": time.perf_counter() - summary_started}  # fmt: skip
+        result = SweepResult(table, run, store)
+        if finish is not None:
+            finish(config, result)
+        run["seconds"]["total"] = time.perf_counter() - t0
         run["wall_seconds"] = run["seconds"]["total"]
         run["solve_seconds"] = solve_seconds
         run["finished"] = dt.datetime.now(dt.UTC).isoformat()
         store.write_run(run)
-        return SweepResult(table, run, store)
+        return result
     finally:
         store.release()
 
@@ -348,8 +346,3 @@ def _segment_sizes(executor, spec: SessionSpec) -> dict[str, int]:
     if described.get("kind") == "dask" and spec.batching == "slots":
         return {"parts": processes}
     return {"holders": IN_FLIGHT * processes}
-
-
-def _log_names(config: SweepConfig) -> tuple[str, ...]:
-    return tuple(spec.name for spec in config.params
-                 if spec.scale == "log" or spec.dist == "lognormal")  # fmt: skip
