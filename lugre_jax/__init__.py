@@ -27,7 +27,7 @@ _PUBLIC = {
     "Status": "solver.status",
     "SteadyState": "model.steady",
     "steady_state": "model.steady",
-    "open_trajectories": "results",
+    "open_trajectories": "sweep.results",
 }
 
 __all__ = [  # noqa: RUF022 - grouped as in _PUBLIC
@@ -47,7 +47,7 @@ def __dir__():
 if TYPE_CHECKING:
     from .model.params import PARAM_NAMES, ParameterError, Params
     from .model.steady import SteadyState, steady_state
-    from .results import open_trajectories
+    from .sweep.results import open_trajectories
     from .solver.member import SimulationResult, run_member, simulate
     from .solver.settings import SolverSettings
     from .solver.status import Status

@@ -7,8 +7,9 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-from ..compiled import columns_example, exported
-from ..model.params import Params
+from ..compiled import exported
+from ..defaults import API
+from ..model.params import Params, columns_example
 from . import metrics as metrics_mod
 from .columns import metric_names
 from .settings import Numbers, SolverSettings, Structure
@@ -73,7 +74,8 @@ def member_simulator(structure: Structure, numbers: Numbers):
     return _simulators[structure]
 
 
-def simulate(params: Params | None = None, t1: float = 2.0, **settings: Any) -> SimulationResult:
+def simulate(params: Params | None = None, t1: float = API["t1"],
+             **settings: Any) -> SimulationResult:  # fmt: skip
     """Simulate one member from rest to `t1` [s].
 
     **Arguments:** `params` (default: Table 1); `t1`; any other `SolverSettings` field

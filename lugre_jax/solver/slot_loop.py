@@ -92,6 +92,14 @@ def _event_root_jvp(primals, tangents):
     return s, jnp.where((s > 0) & (s < 1), -metrics_mod.safe_div(d_value, slope), 0.0)
 
 
+def _write_window(grid, start, values, ok):
+    """`grid` (rows, columns) with `values` (rows, k) written at columns start… where `ok`."""
+    rows, k = values.shape
+    corner = (jnp.zeros((), start.dtype), start)
+    old = jax.lax.dynamic_slice(grid, corner, (rows, k))
+    return jax.lax.dynamic_update_slice(grid, jnp.where(ok, values, old), corner)
+
+
 def settle_time_of_history(history_t, history_v, accepted, t_end, v_end):
     """`metrics.settle_time` of one member's points (rest at 0, then its `accepted` points:
     the first columns of its history, then (t_end, v_end) held), without building them:
@@ -307,8 +315,9 @@ def build(layout: Layout):
         coefficients = pending[saveat_mod.PENDING - 4 * len(saveat_mod.STATES):]
         coefficients = coefficients.reshape(len(saveat_mod.STATES), 4, 1, width)
         values = _interpolant(s, *(coefficients[:, j] for j in range(4)))  # (4, k, W)
-        column = jnp.broadcast_to(jnp.arange(width), index.shape)
-        grid = grid.at[:, jnp.where(ok, index, n), column].set(values, mode="drop")
+        # Each slot writes one window of k grid times at its cursor (the grid has k spare
+        # columns, so a window never needs clamping): 1 scatter index per slot, not k × 4.
+        grid = jax.vmap(_write_window)(grid, cursor, jnp.moveaxis(values, -1, 0), ok.T)
         cursor = (cursor + jnp.sum(ok, axis=0)).astype(jnp.int32)
         return {"pending": pending, "cursor": cursor, "grid": grid}
 
@@ -357,7 +366,7 @@ def build(layout: Layout):
     def trajectory_lanes(slots: Slots, index, delta):
         """The saved variables on the grid of the members in the slots `index`."""
         p = _params(slots.params[:, index], delta)
-        ys = tuple(slots.grid[:, :, index])  # each (G, lanes)
+        ys = tuple(jnp.moveaxis(slots.grid[index, :, : saveat.n_times], 0, -1))  # (G, lanes)
         lane_p = jax.tree.map(lambda a: a[None], p)  # broadcast along the grid
         signals = metrics_mod.signals(ys, lane_p, model)
         return jnp.stack([signals[name] for name in saveat.variables])
@@ -420,10 +429,11 @@ def build(layout: Layout):
         """The trajectory fields of newly loaded slots: at rest, the grid's times at 0 set
         (to the rest state, 0), the rest NaN until reached."""
         at_rest = times <= 0.0
-        start = jnp.where(at_rest[None, :, None], 0.0, jnp.nan)
+        spare = jnp.zeros(saveat.per_iteration, bool)
+        start = jnp.where(jnp.concatenate([at_rest, spare]), 0.0, jnp.nan)
         return {"pending": jnp.where(take, fresh_pending, slots.pending),
                 "cursor": jnp.where(take, jnp.sum(at_rest), slots.cursor).astype(jnp.int32),
-                "grid": jnp.where(take, start, slots.grid)}  # fmt: skip
+                "grid": jnp.where(take[:, None, None], start, slots.grid)}  # fmt: skip
 
     def run(slots: Slots, queue: Queue, numbers: Numbers, drain, times=None, delta=None,
             values=None, trajectories=None):  # fmt: skip

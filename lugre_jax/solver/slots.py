@@ -128,7 +128,7 @@ class Slots(NamedTuple):
     # the next grid time to evaluate, and the states (x, v, z, p2) at the grid times.
     pending: jax.Array | None = None  # (PENDING, W) float64
     cursor: jax.Array | None = None  # (W,) int32
-    grid: jax.Array | None = None  # (4, G, W) float64, NaN where not reached
+    grid: jax.Array | None = None  # (W, 4, G + per_iteration) float64, NaN where not reached
 
 
 class Queue(NamedTuple):
@@ -216,9 +216,10 @@ def empty_saved(layout: Layout) -> dict:
     """The trajectory fields of idle slots (none without `layout.saveat`)."""
     if layout.saveat is None:
         return {}
-    w, g = layout.width, layout.saveat.n_times
+    w, saveat = layout.width, layout.saveat
+    columns = saveat.n_times + saveat.per_iteration  # spare columns: `slot_loop.save_grid`
     return {"pending": np.zeros((PENDING, w)), "cursor": np.zeros(w, np.int32),
-            "grid": np.full((len(STATES), g, w), np.nan)}  # fmt: skip
+            "grid": np.full((w, len(STATES), columns), np.nan)}  # fmt: skip
 
 
 def make_queue(columns: dict[str, np.ndarray], member: np.ndarray, layout: Layout) -> Queue:

@@ -142,21 +142,22 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def draw(root: str | Path, out: str | Path) -> list[Path]:
+def draw(root: str | Path, out: str | Path, config: dict | None = None,
+         table=None) -> list[Path]:
     """Every trajectory figure of the sweep in `root` into `out` (none without saved
-    trajectories)."""
-    import pandas as pd
+    trajectories). `config`: its resolved config (default: its run.json's); `table`: its
+    results with `member` and `v_plateau` (default: read from results.parquet)."""
+    import json
 
-    from ..results import open_trajectories
+    from ..sweep.results import open_trajectories
 
     root, out = Path(root), Path(out)
     if not (root / "trajectories").is_dir():
         return []
     ds = open_trajectories(root).load()
     paths = fan_charts(ds, out)
-    import json
-
-    config = json.loads((root / "run.json").read_text())["config"]
+    if config is None:
+        config = json.loads((root / "run.json").read_text())["config"]
     sens = config.get("sensitivity")
     if sens and config.get("output", {}).get("sensitivities"):
         from ..model.names import DEFAULTS
@@ -164,9 +165,11 @@ def draw(root: str | Path, out: str | Path) -> list[Path]:
         ds.attrs["base"] = {**DEFAULTS, **config.get("base", {})}
         chart = elasticity_chart(ds, sens["wrt"], out)
         paths += [chart] if chart else []
-    results = root / "results.parquet"
-    if results.exists():
-        table = pd.read_parquet(results, columns=["member", "v_plateau"])
+    if table is None and (root / "results.parquet").exists():
+        import pandas as pd
+
+        table = pd.read_parquet(root / "results.parquet", columns=["member", "v_plateau"])
+    if table is not None and "v_plateau" in table:
         paths += extreme_members(ds, table, out)
     return paths
 

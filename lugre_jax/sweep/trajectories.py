@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..solver.saveat import VARIABLES
-from .config import ConfigError, check_keys, number
+from ..config_io import ConfigError, check_keys, number
 
 OUTPUT_KEYS = ("times", "trajectories", "variables", "sensitivities", "seed")
 TIME_KEYS = ("start", "stop", "step")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep.trajectories import DIRECTORY, MEMBERS_KEY, TIMES_KEY
+from .trajectories import DIRECTORY, MEMBERS_KEY, TIMES_KEY
 
 # A member's trajectory from a later pass (the second pass of members that ran out of
 # steps) replaces its earlier one, as its row does in the table (`store.PASSES`).
