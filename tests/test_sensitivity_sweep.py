@@ -160,15 +160,17 @@ def test_global_needs_power_of_two_and_sobol(tmp_path, capsys):
 
 
 def test_derivatives_of_an_undefined_metric_are_nan(tmp_path):
-    # A heavy load through a wide throttle ends its stroke before t1: no plateau, so no
-    # derivative of it either (NaN, not the zero tangent of the solve's `where`), while
-    # its peak and its neighbours' plateaus keep finite derivatives.
+    # A heavy load on a soft oil ends a short stroke (stop_fraction 0.3) before its
+    # velocity settled: no plateau, so no derivative of it either (NaN, not the zero
+    # tangent of the solve's `where`), while its peak and its neighbours' plateaus keep
+    # finite derivatives.
     (tmp_path / "members.csv").write_text(
-        "m,C,E,sigma0\n70,0.30e-6,4e8,1e6\n120,0.45e-6,4e8,1e6\n60,0.30e-6,1e9,1e5\n"
+        "m,C,E,sigma0\n70,0.30e-6,4e8,1e6\n120,0.33e-6,3e7,1e6\n60,0.30e-6,1e9,1e5\n"
     )
     (tmp_path / "s.toml").write_text(
         '[sweep]\nmethod = "table"\nfile = "members.csv"\n'
-        "[simulation]\nt1 = 3.0\n[execution]\nworkers = 0\n"
+        "[simulation]\nt1 = 1.0\nstop_fraction = 0.3\ngates = [[0.02, 0.05]]\n"
+        "[execution]\nworkers = 0\n"
         '[sensitivity]\nmetrics = ["v_plateau", "v_peak"]\n'
     )
     config = load_config(tmp_path / "s.toml")

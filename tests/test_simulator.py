@@ -121,14 +121,16 @@ def test_bristle_deflection_bounded(spread_batch):
 
 
 def test_end_of_stroke_ends_cleanly(table1):
-    # A heavy load through a wide throttle reaches the end of the stroke before t1.
+    # A heavy load through a wide throttle reaches the end of the stroke before t1, long
+    # after its velocity settled: it keeps its plateau, the exact steady state's.
     params = table1.replace(m=120.0, C=0.45e-6)
     result = lj.simulate(params, t1=4.0)
     m = result.metrics
     assert m["status"] == "end_of_stroke"
     stroke = float(cylinder.stroke(params))
     assert m["x_end"] == pytest.approx(0.95 * stroke, rel=1e-8)
-    assert np.isnan(m["v_plateau"]) and np.isfinite(m["v_peak"])
+    assert m["v_plateau"] == pytest.approx(float(steady_state(params).v), rel=1e-6)
+    assert np.isfinite(m["v_peak"])
     assert m["t_end"] < 4.0
     assert np.all(np.isfinite(result.trajectory["v"]))
     assert result.trajectory["t"].max() <= m["t_end"]

@@ -205,7 +205,7 @@ high = 110.0
 low = 0.28e-6
 high = 0.75e-6
 [params.E]
-low = 1e8
+low = 3e7
 high = 1e9
 scale = "log"
 [params.sigma0]
@@ -214,6 +214,8 @@ high = 1e7
 scale = "log"
 [simulation]
 t1 = 1.5
+stop_fraction = 0.1
+gates = [[0.005, 0.015]]
 [execution]
 workers = 0
 [sensitivity]
@@ -223,8 +225,9 @@ global = "sobol"
 
 
 def test_global_indices_drop_the_blocks_of_failed_members(tmp_path):
-    """A C range that reaches the end of the stroke: the Saltelli blocks holding such a
-    member are dropped, counted, and the indices come from the others."""
+    """A C range that reaches the end of a short stroke (stop_fraction 0.1) before the
+    velocity settles, so without a plateau: the Saltelli blocks holding such a member are
+    dropped, counted, and the indices come from the others."""
     config = load_config(_write(tmp_path, STROKE))
     result = run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False,
                        plots=False)  # fmt: skip

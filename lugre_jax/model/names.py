@@ -29,6 +29,79 @@ UNITS: dict[str, str] = {
     "A2": "m^2", "V0": "m^3", "g": "m/s^2", "v_reg": "m/s", "p_reg": "Pa",
 }  # fmt: skip
 
+# The units of every other column a run produces, SI as the tables and JSON hold them
+# (docs/model.md): the metrics (a gate's by its prefix), the trajectory's signals, and
+# the table's bookkeeping columns ("-": a number without a unit; "": not a number).
+METRIC_UNITS: dict[str, str] = {
+    "v_plateau": "m/s", "settled": "-", "v_peak": "m/s", "t_peak": "s", "p2_peak": "Pa",
+    "p2_plateau": "Pa", "F_plateau": "N", "x_end": "m", "t_end": "s", "t_settle": "s",
+    "t_gate": "s", "v_gate": "m/s", "overshoot": "-",
+}  # fmt: skip
+TRAJECTORY_UNITS: dict[str, str] = {
+    "t": "s", "x": "m", "v": "m/s", "a": "m/s^2", "z": "m", "p2": "Pa", "F": "N", "Q": "m^3/s",
+}  # fmt: skip
+BOOKKEEPING_UNITS: dict[str, str] = {"member": "-", "num_steps": "-", "status": "", "pass": ""}
+# What people read (the report, figures, the CLI's text) shows pressures in bar; the
+# parquet table, run.json and the CLI's JSON keep Pa.
+FOR_PEOPLE: dict[str, tuple[str, float]] = {"Pa": ("bar", 1e-5)}
+
+
+def _gate_base(name: str) -> str:
+    """'t_gate3' → 't_gate': the gate metrics share their unit."""
+    for prefix in ("t_gate", "v_gate"):
+        if name.startswith(prefix) and name[len(prefix) :].isdigit():
+            return prefix
+    return name
+
+
+def _split_elasticity(rest: str) -> tuple[str, str] | None:
+    """'v_plateau_sigma0' → ('v_plateau', 'sigma0'): the longest parameter name at the end
+    (parameter names hold underscores too: 'v_reg')."""
+    for name in sorted(ALL_NAMES, key=len, reverse=True):
+        if rest.endswith("_" + name) and len(rest) > len(name) + 1:
+            return rest[: -len(name) - 1], name
+    return None
+
+
+def _quotient(numerator: str, denominator: str) -> str:
+    wrap = lambda u: f"({u})" if any(c in u for c in "/*") else u  # noqa: E731
+    return f"{wrap(numerator)}/{wrap(denominator)}"
+
+
+def unit(column: str) -> str:
+    """The SI unit of any column: a parameter, a metric, a trajectory signal, a
+    derivative `d_<metric>_d_<param>` (the quotient of theirs) or an elasticity
+    `e_<metric>_<param>` ("-"). Raises KeyError for a name that is none of them."""
+    base = _gate_base(column)
+    for table in (UNITS, METRIC_UNITS, TRAJECTORY_UNITS, BOOKKEEPING_UNITS):
+        if base in table:
+            return table[base]
+    if column.startswith("d_") and "_d_" in column[2:]:
+        metric, _, param = column[2:].rpartition("_d_")
+        return _quotient(unit(metric), unit(param))
+    if column.startswith("e_") and (parts := _split_elasticity(column[2:])):
+        unit(parts[0])  # a known metric, else KeyError
+        return "-"
+    raise KeyError(f"no unit known for column '{column}'")
+
+
+def unit_for_people(column: str) -> tuple[str, float]:
+    """(unit, factor): the unit `column` is shown in to people and the factor from its SI
+    value (pressures in bar, `FOR_PEOPLE`), derivatives converted on both sides."""
+    if column.startswith("d_") and "_d_" in column[2:]:
+        metric, _, param = column[2:].rpartition("_d_")
+        (top, f_top), (bottom, f_bottom) = unit_for_people(metric), unit_for_people(param)
+        return _quotient(top, bottom), f_top / f_bottom
+    si = unit(column)
+    return FOR_PEOPLE.get(si, (si, 1.0))
+
+
+def label(column: str) -> str:
+    """'v_plateau [m/s]', 'p2_peak [bar]': a column's name with its unit for people."""
+    shown, _ = unit_for_people(column)
+    return f"{column} [{shown}]" if shown else column
+
+
 DESCRIPTIONS: dict[str, str] = {
     "m": "load mass (steel plates)",
     "m0": "tare mass of piston and rod",
@@ -75,13 +148,32 @@ class ParameterError(ValueError):
 
 
 def suggest(name: str, choices: tuple[str, ...] = ALL_NAMES) -> str:
-    """' (did you mean 'x'?)' for the closest known name, or ''."""
+    """' (did you mean 'x'?)' for the closest known name, or ''. A word of a parameter's
+    description counts as much as its name ('mass' → 'm', 'stiffness' → 'sigma0')."""
     lowered = {c.lower(): c for c in choices}
     if name.lower() in lowered:  # a wrong case is the likeliest slip: 'fs' → 'Fs'
-        close = [lowered[name.lower()]]
-    else:
-        close = difflib.get_close_matches(name, choices, n=1, cutoff=0.4)
-    return f" (did you mean '{close[0]}'?)" if close else ""
+        return f" (did you mean '{lowered[name.lower()]}'?)"
+    close = _closest(name, choices)
+    return f" (did you mean '{close}'?)" if close else ""
+
+
+def _closest(name: str, choices: tuple[str, ...], cutoff: float = 0.6) -> str | None:
+    """The choice whose name, or a word of whose description, is most similar to `name`;
+    None where nothing reaches `cutoff` (difflib's ratio; a name also at 0.4, as
+    before, since short names like 'E' rarely score higher)."""
+    typed = name.lower()
+    best, best_score = None, 0.0
+    for choice in choices:
+        score = difflib.SequenceMatcher(None, typed, choice.lower()).ratio()
+        score = score if score >= 0.4 else 0.0
+        words = DESCRIPTIONS.get(choice, "").lower().replace("(", " ").replace(")", " ")
+        for word in words.replace(",", " ").split():
+            if len(word) > 2:
+                ratio = difflib.SequenceMatcher(None, typed, word).ratio()
+                score = max(score, ratio if ratio >= cutoff else 0.0)
+        if score > best_score:
+            best, best_score = choice, score
+    return best
 
 
 def check_name(name: str) -> None:

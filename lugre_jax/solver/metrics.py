@@ -25,6 +25,12 @@ if TYPE_CHECKING:  # not at run time: `solve` imports diffrax, which a loaded ex
 SETTLE_BAND = 0.02  # t_settle: the last time v leaves a ±2% band around v_plateau
 SETTLED_RTOL = 1e-4  # settled: v stays within 1e-4 relative of v(t1) over the last 10% of t1
 SETTLED_TAIL = 0.9  # ... the last 10 %: points with t >= 0.9·t_end
+# An end_of_stroke member keeps its plateau metrics when v entered the ±SETTLE_BAND band
+# around v(t_end) for the last time within this fraction of its run: a transient that took
+# t_settle to fall to 2 % has, if it decays at least exponentially, fallen by as much again
+# (to ~4e-4) by t_end = 2·t_settle. Built from t_settle and t_end only, which both solve
+# paths compute alike (the slot loop's `settled` tail is relative to t1, not t_end).
+STROKE_PLATEAU_FRACTION = 0.5
 
 
 def safe_div(num, den):
@@ -106,27 +112,37 @@ def settled(v_max_tail, v_min_tail, v_end):
     return drift <= SETTLED_RTOL * jnp.abs(v_end)
 
 
+def plateau_reached(status, t_settle, t_end):
+    """Whether a member's plateau metrics are valid: it reached t1 (`ok`), or it reached
+    the end of the stroke after its velocity had settled (`STROKE_PLATEAU_FRACTION`)."""
+    ended = (status == Status.END_OF_STROKE) & (t_settle <= STROKE_PLATEAU_FRACTION * t_end)
+    return (status == Status.OK) | ended
+
+
 def outputs(
     status, t_end, y_end, params: Params, model, *, is_settled, v_peak, t_peak, p2_peak,
     t_settle, gate_times, gates,
 ) -> dict[str, jax.Array]:
     """The metrics table row of one member from its reduced quantities; NaN where the
-    status makes a metric meaningless (see the README for the definitions)."""
+    status makes a metric meaningless (docs/model.md): a member that ended early keeps
+    every value valid up to its end (peaks, the gates it passed, and the plateau where it
+    had settled, `plateau_reached`)."""
     x_end, v_end, z_end, p2_end = y_end
     ok = status == Status.OK
     usable = ok | (status == Status.END_OF_STROKE)  # the trajectory itself is valid
+    plateau = plateau_reached(status, t_settle, t_end)
     nan = jnp.nan
     out = {
-        "v_plateau": jnp.where(ok, v_end, nan),
+        "v_plateau": jnp.where(plateau, v_end, nan),
         "settled": ok & is_settled,
         "v_peak": jnp.where(usable, v_peak, nan),
         "t_peak": jnp.where(usable, t_peak, nan),
         "p2_peak": jnp.where(usable, p2_peak, nan),
-        "p2_plateau": jnp.where(ok, p2_end, nan),
-        "F_plateau": jnp.where(ok, model.force(v_end, z_end, params), nan),
+        "p2_plateau": jnp.where(plateau, p2_end, nan),
+        "F_plateau": jnp.where(plateau, model.force(v_end, z_end, params), nan),
         "x_end": jnp.where(usable, x_end, nan),
         "t_end": t_end,
-        "t_settle": jnp.where(ok, t_settle, nan),
+        "t_settle": jnp.where(plateau, t_settle, nan),
     }
     for i, (upper, lower) in enumerate(gate_times):
         travel = lower - upper

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from ..model.names import unit
 from ..solver.columns import DERIVED_METRICS, NOT_DIFFERENTIABLE, derivative_name, metric_names
 from ..uq import summary as uq_summary
 from . import sampling
@@ -40,7 +41,10 @@ def summarize(table, config: SweepConfig, stages: tuple[int, ...] = ()) -> dict[
     status = table["status"].to_numpy()
     columns = {c: table[c].to_numpy(dtype=float) for c in summarized_columns(config)
                if c in table}  # fmt: skip
-    out: dict[str, Any] = {"summary": uq_summary.describe(columns, status, seed=config.seed)}
+    described = uq_summary.describe(columns, status, seed=config.seed)
+    # Each entry names its unit (SI, as the table's column: Pa for pressures).
+    out: dict[str, Any] = {"summary": {c: {"unit": unit(c), **entry}
+                                       for c, entry in described.items()}}  # fmt: skip
     out["spec"] = {limit.metric: uq_summary.probability(columns[limit.metric], limit.low,
                                                         limit.high, status)
                    for limit in config.spec}  # fmt: skip
