@@ -79,3 +79,53 @@ def bisect_plateau(m, C, Fc=None):
 @pytest.fixture(scope="session")
 def plateau_oracle():
     return bisect_plateau
+
+
+# A sweep whose heavy, open-throttle corner reaches the end of a short stroke (stop_fraction
+# 0.3, a soft oil: E = 3e7), most of its members after settling, some before; t_gate0 is
+# missed by the slowest ok members. Sensitivities of three metrics to the varied m, C, Fs
+# and to sigma2, only differentiated. B differs from A in one base parameter, m0.
+CORNER_SWEEP = """
+[sweep]
+method = "sobol"
+n = 32
+seed = 0
+[params.m]
+low = 40.0
+high = 120.0
+[params.C]
+low = 0.3e-6
+high = 1.6e-6
+[params.Fs]
+low = 150.0
+high = 250.0
+[base]
+E = 3e7
+m0 = {m0}
+[simulation]
+t1 = 1.0
+stop_fraction = 0.3
+gates = [[0.02, 0.05]]
+[execution]
+workers = 0
+[sensitivity]
+metrics = ["v_plateau", "v_peak", "t_gate0"]
+wrt = ["m", "C", "Fs", "sigma2"]
+"""
+
+
+@pytest.fixture(scope="session")
+def corner_sweeps(tmp_path_factory):
+    """(A, B): the `CORNER_SWEEP` with m0 = 3 (Table 1's) and m0 = 13, solved in this
+    process with the sweep's figure; one compiled solve serves both."""
+    from lugre_jax.sweep import load_config, run_sweep
+    from lugre_jax.sweep.executors import InProcess
+
+    root = tmp_path_factory.mktemp("corner")
+    results = []
+    for name, m0 in (("a", 3.0), ("b", 13.0)):
+        path = root / f"{name}.toml"
+        path.write_text(CORNER_SWEEP.format(m0=m0))
+        results.append(run_sweep(load_config(path), root / name, executor=InProcess(),
+                                 progress=False))  # fmt: skip
+    return tuple(results)
