@@ -27,11 +27,12 @@ _PUBLIC = {
     "Status": "solver.status",
     "SteadyState": "model.steady",
     "steady_state": "model.steady",
+    "load": "sweep.results",
 }
 
 __all__ = [  # noqa: RUF022 - grouped as in _PUBLIC
     "PARAM_NAMES", "ParameterError", "Params", "SimulationResult", "run_member", "simulate",
-    "SolverSettings", "Status", "SteadyState", "steady_state",
+    "SolverSettings", "Status", "SteadyState", "steady_state", "load",
 ]  # fmt: skip
 assert sorted(__all__) == sorted(_PUBLIC)
 
@@ -49,3 +50,4 @@ if TYPE_CHECKING:
     from .solver.member import SimulationResult, run_member, simulate
     from .solver.settings import SolverSettings
     from .solver.status import Status
+    from .sweep.results import load

@@ -141,6 +141,32 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_compare_sweeps(args) -> int:
+    from .studies.compare_sweeps import compare_sweeps
+    from .sweep.results import NotASweep
+
+    try:
+        path = compare_sweeps(args.dir_a, args.dir_b, args.out)
+    except NotASweep as exc:
+        raise UsageError(str(exc)) from None
+    written = sorted(f.name for f in path.parent.iterdir()
+                     if f.name in ("compare.md", "compare.csv", "elasticities.csv",
+                                   "distributions.png"))  # fmt: skip
+    print(f"wrote {path.parent}/: " + ", ".join(written))
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .sweep.results import NotASweep, export_csv
+
+    try:
+        path = export_csv(args.dir, args.csv)
+    except NotASweep as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {path}")
+    return 0
+
+
 def cmd_design(args) -> int:
     from .studies.design import load_design, run_design
 
@@ -452,10 +478,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--t1", type=_positive_float, default=2.0, help="end time [s] (default 2)")
     sim.add_argument("--solver", default="Kvaerno5", choices=_SOLVERS,
                      help="diffrax's Kvaerno solver (default Kvaerno5)")
-    sim.add_argument("--rtol", type=_positive_float, default=1e-6, help="relative tolerance")
+    sim.add_argument("--rtol", type=_positive_float, default=1e-6,
+                     help="relative tolerance (default 1e-6)")
     sim.add_argument("--atol", type=_positive_float, default=1e-6,
-                     help="absolute tolerance, on the scaled states")
-    sim.add_argument("--friction", default="lugre", choices=_FRICTIONS, help="friction model")
+                     help="absolute tolerance, on the scaled states (default 1e-6)")
+    sim.add_argument("--friction", default="lugre", choices=_FRICTIONS,
+                     help="friction model (default lugre)")
     sim.add_argument("--out", metavar="FILE.csv", help="write the trajectory t,x,v,a,z,p2,F,Q")
     sim.add_argument("--plot", metavar="FILE.png", help="plot the trajectory")
     sim.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
@@ -465,7 +493,8 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Run every member of a sweep config into DIR: "
                         "results.parquet, run.json, plots/ (docs/sweeps.md).")  # fmt: skip
     sw.add_argument("config", metavar="CONFIG.toml")
-    sw.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    sw.add_argument("--out", required=True, metavar="DIR",
+                    help="output directory (required: new or empty, or a sweep to resume)")
     sw.add_argument("--resume", action="store_true",
                     help="continue a sweep interrupted in DIR (every member exactly once)")
     sw.add_argument("--extend", type=_count, metavar="N",
@@ -477,7 +506,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=_count, metavar="N",
                     help="worker processes (default: [execution] workers, 2); 0: this process")
     sw.add_argument("--chunk-size", type=_count, metavar="K",
-                    help="members per chunk with [execution] batching = 'chunks'")
+                    help="members per chunk with [execution] batching = 'chunks' (default: "
+                    "[execution] chunk_size, 256)")
     sw.add_argument("--scheduler", metavar="ADDRESS",
                     help="solve on a Dask cluster: tcp://HOST:8786 or tls://HOST:8786, or "
                     "local:N for N local worker processes")  # fmt: skip
@@ -489,37 +519,78 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("steady", help="the exact plateau and its elasticities",
                         description="The exact steady state (a root find, no ODE) and the "
                         "elasticity of the plateau velocity to every parameter.")  # fmt: skip
-    st.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    st.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a parameter other than Table 1's (repeatable), e.g. --set m=90")
     st.add_argument("--all", action="store_true", help="include the regularization constants")
     st.add_argument("--friction", default="lugre", choices=_FRICTIONS,
-                    help="friction model (coulomb and stribeck have no z_plateau)")
+                    help="friction model (default lugre; coulomb and stribeck have no "
+                    "z_plateau)")
     st.add_argument("--json", action="store_true", help="print one JSON object")
     st.set_defaults(func=cmd_steady)
 
-    rp = sub.add_parser("report", help="tables and charts of a finished sweep (DIR/report/)")
-    rp.add_argument("dir", metavar="DIR")
+    rp = sub.add_parser("report", help="tables and charts of a finished sweep (DIR/report/)",
+                        description="Tables and charts of the finished sweep in DIR, into "
+                        "DIR/report/ (report.md, PNGs, CSVs; replaced each time): where the "
+                        "members ended, each metric asked for, the sensitivities as a tornado "
+                        "in the metric's unit, the uncertainty summary and Sobol indices. "
+                        "Every statistic is over the members with a value.")  # fmt: skip
+    rp.add_argument("dir", metavar="DIR", help="a finished sweep's output directory")
     rp.set_defaults(func=cmd_report)
 
+    cs = sub.add_parser("compare-sweeps", help="two finished sweeps side by side",
+                        description="Compare two finished sweeps of the same varied "
+                        "parameters: each shared metric's distributions overlaid, the shift "
+                        "(B - A) of its median and quantiles with 95 % intervals, the "
+                        "elasticities side by side.")  # fmt: skip
+    cs.add_argument("dir_a", metavar="DIR_A", help="sweep A (the reference)")
+    cs.add_argument("dir_b", metavar="DIR_B", help="sweep B")
+    cs.add_argument("--out", required=True, metavar="DIR",
+                    help="where compare.md, compare.csv and distributions.png go")
+    cs.set_defaults(func=cmd_compare_sweeps)
+
+    ex = sub.add_parser("export", help="a finished sweep's table as CSV, units in the header",
+                        description="Write the whole results table of the finished sweep in "
+                        "DIR as CSV, each header cell 'name [unit]' (SI: pressures in Pa, as "
+                        "the parquet table).")  # fmt: skip
+    ex.add_argument("dir", metavar="DIR", help="a finished sweep's output directory")
+    ex.add_argument("--csv", required=True, metavar="FILE", help="the CSV to write")
+    ex.set_defaults(func=cmd_export)
+
     de = sub.add_parser("design", help="calibrate to measurements, or meet a target plateau",
-                        description="A gradient-based design study through the solver "
-                        "(docs/sensitivities.md).")  # fmt: skip
-    de.add_argument("config", metavar="CONFIG.toml")
-    de.add_argument("--out", required=True, metavar="DIR")
+                        description="A gradient-based design study through the solver: "
+                        "calibration to measured gate times, a target plateau, a robust or "
+                        "a Bayesian design (docs/sensitivities.md); writes "
+                        "DIR/design.json.")  # fmt: skip
+    de.add_argument("config", metavar="CONFIG.toml", help="the design study's config")
+    de.add_argument("--out", required=True, metavar="DIR", help="output directory")
     de.set_defaults(func=cmd_design)
 
-    cl = sub.add_parser("classic", help="the classic LuGre experiments (Canudas de Wit 1995)")
+    cl = sub.add_parser("classic", help="the classic LuGre experiments (Canudas de Wit 1995)",
+                        description="Run one of the classic LuGre experiments (Canudas de Wit "
+                        "et al. 1995) and write its CSV and figure into DIR "
+                        "(docs/friction.md).")  # fmt: skip
     cl.add_argument("name", choices=["stick-slip", "presliding", "lag", "breakaway"])
-    cl.add_argument("--out", default="results/classic", metavar="DIR")
+    cl.add_argument("--out", default="results/classic", metavar="DIR",
+                    help="output directory (default results/classic)")
     cl.set_defaults(func=cmd_classic)
 
-    cm = sub.add_parser("compare", help="the cylinder with each friction model, overlaid")
-    cm.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
-    cm.add_argument("--out", default="results/compare", metavar="DIR")
+    cm = sub.add_parser("compare", help="the cylinder with each friction model, overlaid",
+                        description="Simulate the cylinder with each friction model (lugre, "
+                        "coulomb, stribeck, dahl) and overlay them: compare.md and figures "
+                        "in DIR.")  # fmt: skip
+    cm.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a parameter other than Table 1's (repeatable)")
+    cm.add_argument("--out", default="results/compare", metavar="DIR",
+                    help="output directory (default results/compare)")
     cm.set_defaults(func=cmd_compare)
 
-    be = sub.add_parser("bench", help="this project against CVODES, same members, one run")
+    be = sub.add_parser("bench", help="this project against CVODES, same members, one run",
+                        description="Benchmark whole processes against SUNDIALS CVODES on the "
+                        "same members (about 15 minutes; --quick: a smoke test): bench.json, "
+                        "bench.md and plots in DIR (docs/performance.md).")  # fmt: skip
     be.add_argument("--quick", action="store_true", help="a smoke test: few members, 1 repeat")
-    be.add_argument("--out", default="results/bench", metavar="DIR")
+    be.add_argument("--out", default="results/bench", metavar="DIR",
+                    help="output directory (default results/bench)")
     be.add_argument("--readme", metavar="FILE", help="regenerate FILE's bench table "
                     "(between <!-- bench:begin --> and <!-- bench:end -->)")  # fmt: skip
     be.add_argument("--only", action="append", choices=_BENCH_SECTIONS,
@@ -548,8 +619,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "prune: keep only what the installed version uses")  # fmt: skip
     ca.set_defaults(func=cmd_cache)
 
-    rep = sub.add_parser("reproduce", help="the paper's figures and tables, and where they differ")
-    rep.add_argument("--out", default="results/paper", metavar="DIR")
+    rep = sub.add_parser("reproduce", help="the paper's figures and tables, and where they differ",
+                         description="Redraw the paper's figures and its Table 1 plateau, "
+                         "and state where the paper disagrees with itself "
+                         "(docs/model.md).")  # fmt: skip
+    rep.add_argument("--out", default="results/paper", metavar="DIR",
+                     help="output directory (default results/paper)")
     rep.set_defaults(func=cmd_reproduce)
     return parser
 
@@ -575,7 +650,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .cache import bound_bytes
 
             bound_bytes()
-        if args.command not in ("sweep", "report", "worker", "cache"):  # no JAX in `cache`
+        if args.command not in ("sweep", "report", "worker", "cache", "export",
+                                "compare-sweeps"):  # fmt: skip
             from .runtime import configure
 
             configure()

@@ -216,6 +216,34 @@ def tornado(rows, path: str | Path, *, metric: str, centre: float, title: str) -
     return _save(fig, path)
 
 
+def overlaid_distributions(a, b, metrics, path: str | Path, *, labels: tuple[str, str]) -> Path:
+    """Each metric's distribution in the tables `a` and `b` (members with a value),
+    overlaid on common bins, a panel per metric, with each median drawn."""
+    from .model.names import label, unit_for_people
+
+    fig, flat, rows = _grid(len(metrics), height=3.0)
+    for ax, metric in zip(flat, metrics, strict=False):
+        _, factor = unit_for_people(metric)
+        va, vb = (_finite(t[metric]) * factor for t in (a, b))
+        both = np.concatenate([va, vb])
+        bins = np.linspace(both.min(), both.max(), 40) if both.size and np.ptp(both) else 10
+        for values, name, color in ((va, labels[0], "tab:blue"), (vb, labels[1], "tab:orange")):
+            if values.size:
+                ax.hist(values, bins=bins, density=True, alpha=0.5, color=color,
+                        label=f"{name} ({values.size:,})")  # fmt: skip
+                ax.axvline(np.median(values), color=color, lw=1.2)
+        ax.set_xlabel(label(metric))
+        ax.set_ylabel("density")
+        ax.legend(fontsize=7)
+    title = f"A = {labels[0]}, B = {labels[1]}: distributions (lines: medians)"
+    return _finish_grid(fig, flat, len(metrics), rows, title, path, fast=False)
+
+
+def _finite(values) -> np.ndarray:
+    values = np.asarray(values, dtype=float)
+    return values[np.isfinite(values)]
+
+
 def spec_histogram(values, low, high, path: str | Path, *, metric: str,
                    probability: dict) -> Path:  # fmt: skip
     """The members' distribution of `metric` with the spec limits drawn and the share

@@ -54,6 +54,11 @@ def _gate_base(name: str) -> str:
     return name
 
 
+def is_metric(column: str) -> bool:
+    """Whether `column` is a metric of a run (a gate's included, `overshoot` too)."""
+    return _gate_base(column) in METRIC_UNITS
+
+
 def _split_elasticity(rest: str) -> tuple[str, str] | None:
     """'v_plateau_sigma0' → ('v_plateau', 'sigma0'): the longest parameter name at the end
     (parameter names hold underscores too: 'v_reg')."""

@@ -21,8 +21,8 @@ import numpy as np
 import pandas as pd
 
 from .. import plots
-from ..model.names import ALL_NAMES, DEFAULTS, unit_for_people
-from ..solver.columns import DERIVED_METRICS, derivative_name, elasticity_name
+from ..model.names import ALL_NAMES, DEFAULTS, is_metric, unit_for_people
+from ..solver.columns import derivative_name, elasticity_name
 from ..sweep.store import GLOBAL_SENSITIVITY
 from ..uq import summary as uq_summary
 
@@ -68,7 +68,7 @@ def number(value) -> str:
     return "0" if abs(value) < ZERO else f"{float(value):.4g}"
 
 
-def _markdown_table(frame: pd.DataFrame) -> str:
+def markdown_table(frame: pd.DataFrame) -> str:
     head = "| " + " | ".join(frame.columns) + " |"
     rule = "|" + "|".join("---" for _ in frame.columns) + "|"
     body = ["| " + " | ".join(number(v) for v in row) + " |"
@@ -85,7 +85,7 @@ def _interval_text(entry: dict, factor: float = 1.0) -> str:
     return f"{number(value * factor)} [{number(lo * factor)}, {number(hi * factor)}]"
 
 
-def _missing_text(missing: dict) -> str:
+def missing_text(missing: dict) -> str:
     return ", ".join(f"{k} {v}" for k, v in missing.items()) or "none"
 
 
@@ -105,7 +105,7 @@ def _open(root: Path) -> _Sweep:
     sens = config.get("sensitivity")
     varied = [c for c in available if c in ALL_NAMES]
     every = [c for c in available if c not in varied and c not in ("member", "settled")
-             and _is_metric(c)]  # fmt: skip
+             and is_metric(c)]  # fmt: skip
     metrics = [m for m in sens["metrics"] if m in available] if sens else every
     spec = [m for m in config.get("spec") or {} if m in available]
     wanted = ["status", *varied, *metrics, *spec, "v_plateau"]
@@ -121,13 +121,6 @@ def _open(root: Path) -> _Sweep:
                       if "log" in (entry.get("scale"), entry.get("dist", "")[:3]))  # fmt: skip
     base = {**DEFAULTS, **(config.get("base") or {})}
     return _Sweep(root, run, table, varied, metrics, sens, base, log_names)
-
-
-def _is_metric(column: str) -> bool:
-    from ..model.names import METRIC_UNITS
-
-    return (column in METRIC_UNITS or column in DERIVED_METRICS
-            or column.startswith(("t_gate", "v_gate")))  # fmt: skip
 
 
 def _header(sweep: _Sweep) -> list[str]:
@@ -174,7 +167,7 @@ def _ended_section(sweep: _Sweep, out: Path) -> list[str]:
                      "where": region if name != "ok" else "–", "likely fix": note})  # fmt: skip
     frame = pd.DataFrame(rows)
     frame.to_csv(out / "status.csv", index=False)
-    return [*lines, _markdown_table(frame), ""]
+    return [*lines, markdown_table(frame), ""]
 
 
 def _statistics_row(sweep: _Sweep, metric: str) -> dict:
@@ -187,7 +180,7 @@ def _statistics_row(sweep: _Sweep, metric: str) -> dict:
         entry = uq_summary.describe({metric: values}, sweep.table["status"].to_numpy(),
                                     replicates=0)[metric]  # fmt: skip
     return {"metric": metric, "unit": shown, "members": entry["members"],
-            "without value": _missing_text(entry["missing"]),
+            "without value": missing_text(entry["missing"]),
             **{stat: _interval_text(entry[stat], factor) for stat in STATS_SHOWN}}  # fmt: skip
 
 
@@ -205,7 +198,7 @@ def _metrics_section(sweep: _Sweep, out: Path) -> list[str]:
              f"The metrics asked for ({asked}), over every member with a value. Intervals "
              "(95 %): the bootstrap for mean and sd, order statistics for quantiles "
              "(docs/sweeps.md); statistics.csv has every metric and derivative.", "",
-             _markdown_table(frame), ""]  # fmt: skip
+             markdown_table(frame), ""]  # fmt: skip
     for metric in sweep.metrics:
         png = plots.metric_figure(sweep.table, metric, sweep.varied, out / f"scatter_{metric}.png",
                                   log_names=sweep.log_names)  # fmt: skip
@@ -229,7 +222,7 @@ def _uncertainty_sections(sweep: _Sweep, out: Path) -> list[str]:
         lines += [f"## P({metric} in spec): {p['probability']:.3f} [{lo:.3f}, {hi:.3f}]", "",
                   f"Spec: {metric} {bounds}. {p['inside']} of the {p['members']} members with "
                   f"a value are inside (Clopper-Pearson 95 % interval); members without a "
-                  f"value: {_missing_text(p['missing'])}. Counting those as outside: "
+                  f"value: {missing_text(p['missing'])}. Counting those as outside: "
                   f"{p['probability_missing_as_outside']:.3f}.", "", f"![spec]({png.name})",
                   ""]  # fmt: skip
     for metric, rows in run.get("importance", {}).items():
@@ -246,7 +239,7 @@ def _uncertainty_sections(sweep: _Sweep, out: Path) -> list[str]:
                   "members (with correlated inputs it shows association, not cause); "
                   "swing_1sd: the metric's change for one sd of the input, from the autodiff "
                   "derivative (median over members).", "",
-                  _markdown_table(frame), ""]  # fmt: skip
+                  markdown_table(frame), ""]  # fmt: skip
     conv = run.get("convergence")
     if conv and len(conv["members"]) > 1:
         png = plots.convergence(conv, out / "convergence.png")
@@ -315,7 +308,7 @@ def _tornado_lines(sweep: _Sweep, metric: str, names, out: Path) -> list[str]:
             "parameter goes from its 10th to its 90th percentile over the members, the others "
             "at their medians: to first order, from the members' median autodiff derivative "
             "∂y/∂θ times the parameter's p10-p90 range (not from the table).", "",
-            _markdown_table(frame), ""]  # fmt: skip
+            markdown_table(frame), ""]  # fmt: skip
 
 
 def _sensitivity_sections(sweep: _Sweep, out: Path) -> list[str]:
@@ -335,14 +328,14 @@ def _sensitivity_sections(sweep: _Sweep, out: Path) -> list[str]:
             summary = _elasticity_rows(sweep.table, metric, varied)
             summary.to_csv(out / f"elasticities_{metric}.csv", index=False)
             lines += ["Elasticity (θ/y)·∂y/∂θ [-] to each varied parameter over the members "
-                      "with a value (median, 10-90 %):", "", _markdown_table(summary),
+                      "with a value (median, 10-90 %):", "", markdown_table(summary),
                       ""]  # fmt: skip
         if fixed:
             summary = _elasticity_rows(sweep.table, metric, fixed)
             summary.insert(1, "value", [_quantity(p, sweep.base[p]) for p in summary["param"]])
             summary.to_csv(out / f"elasticities_fixed_{metric}.csv", index=False)
             lines += [f"Differentiated only, not varied (each at its one value): the "
-                      f"elasticity of {metric} there.", "", _markdown_table(summary),
+                      f"elasticity of {metric} there.", "", markdown_table(summary),
                       ""]  # fmt: skip
     return lines
 
@@ -373,7 +366,7 @@ def _sobol_sections(sweep: _Sweep, out: Path) -> list[str]:
                  "indices are those of the inputs where members finish.", ""]
                 if dropped else [])  # fmt: skip
         lines += [f"## Sobol indices of {metric}", "", *note, f"![sobol]({png.name})", "",
-                  _markdown_table(frame), ""]  # fmt: skip
+                  markdown_table(frame), ""]  # fmt: skip
     return lines
 
 
