@@ -57,16 +57,34 @@ def cmd_simulate(args) -> int:
         wrote.append(args.plot)
     for path in wrote:  # on stderr under --json, whose stdout is the one JSON object
         print(f"wrote {path}", file=sys.stderr if args.json else sys.stdout)
-    if args.json:
+    from .model.names import unit, unit_for_people
+
+    note = _gate_note(result.metrics, args.t1)
+    if args.json:  # SI, as every table (pressures in Pa), with a `units` object
         from .sweep.uncertainty import json_safe
 
-        print(json.dumps(json_safe(result.metrics)))
-    else:
+        out = {**result.metrics, "units": {k: unit(k) for k in result.metrics}}
+        print(json.dumps(json_safe({**out, **({"note": note} if note else {})})))
+    else:  # for people: pressures in bar
         width = max(map(len, result.metrics))
         for key, value in result.metrics.items():
-            text = f"{value:.6g}" if isinstance(value, float) else f"{value}"
-            print(f"{key:<{width}}  {text}")
+            shown, factor = unit_for_people(key)
+            text = f"{value * factor:.6g} {shown}" if isinstance(value, float) else f"{value}"
+            print(f"{key:<{width}}  {text}".rstrip())
+        if note:
+            print(f"note: {note}")
     return 0
+
+
+def _gate_note(metrics: dict, t1: float) -> str | None:
+    """Why a gate time is missing, where the run reached t1 or the end of the stroke."""
+    missing = [k for k, v in metrics.items() if k.startswith("t_gate") and math.isnan(v)]
+    if not missing or metrics["status"] not in ("ok", "end_of_stroke"):
+        return None
+    return (f"{', '.join(missing)} null: the piston did not pass both of its gates before "
+            f"the run ended (t_end = {metrics['t_end']:.3g} s, x_end = "
+            f"{metrics['x_end']:.3g} m; default gates 50-110 mm); raise --t1 (e.g. --t1 3) "
+            "or choose a faster member (e.g. --set m=120)")  # fmt: skip
 
 
 def _write_trajectory_csv(trajectory, path: Path) -> None:
@@ -330,7 +348,10 @@ def _report_sweep(result, args) -> None:
     run = result.run
     counts = ", ".join(f"{k}: {v}" for k, v in sorted(run["status_counts"].items()))
     if run["solved_this_run"]:
-        speed = f"{run['members_per_second']:.0f} members/s solving"
+        # Both rates, named: the bar shows the second (its mean since it appeared).
+        whole = run["solved_this_run"] / run["wall_seconds"]
+        speed = (f"{run['members_per_second']:.0f} members/s while solving, {whole:.1f} "
+                 "members/s over the whole run, start-up and compiling included")  # fmt: skip
     else:
         speed = "all members were already solved"
     print(f"{run['members']} members in {run['wall_seconds']:.1f} s ({speed}); status: {counts}")
@@ -484,7 +505,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="absolute tolerance, on the scaled states (default 1e-6)")
     sim.add_argument("--friction", default="lugre", choices=_FRICTIONS,
                      help="friction model (default lugre)")
-    sim.add_argument("--out", metavar="FILE.csv", help="write the trajectory t,x,v,a,z,p2,F,Q")
+    sim.add_argument("--out", metavar="FILE.csv", help="write the trajectory t,x,v,a,z,p2,F,Q "
+                     "in SI units: s, m, m/s, m/s^2, m, Pa, N, m^3/s")
     sim.add_argument("--plot", metavar="FILE.png", help="plot the trajectory")
     sim.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     sim.set_defaults(func=cmd_simulate)

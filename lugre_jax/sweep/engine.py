@@ -24,6 +24,7 @@ from . import sampling, uncertainty
 from .assemble import assemble, set_aside_damaged
 from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
 from .executors import IN_FLIGHT, Executor, InProcess
+from .progress import Progress
 from .provenance import provenance
 from .session import Rows, SessionSpec
 from .size import check_size
@@ -65,24 +66,6 @@ def session_spec(config: SweepConfig, *, retry: bool = False) -> SessionSpec:
         width=width,
         segment=segment,
     )
-
-
-class _Progress:
-    def __init__(self, total: int, initial: int, enabled: bool):
-        self.bar = None
-        if enabled:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, initial=initial, unit="member", desc="sweep",
-                            dynamic_ncols=True, smoothing=0.1)  # fmt: skip
-
-    def update(self, n: int) -> None:
-        if self.bar is not None:
-            self.bar.update(n)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 class _Stats:
@@ -232,7 +215,7 @@ def run_sweep(
         already = int(done.sum())
         base = config.base_values()
         stats = _Stats()
-        bar = _Progress(members, already, progress)
+        bar = Progress(members, already, progress)
         _preload(plots)
         solve_started = time.perf_counter()
         setup_seconds = solve_started - t0
@@ -258,7 +241,7 @@ def run_sweep(
                 segments = queue_mod.segments(sampling.blocks(config), base,
                                               retry_spec.segment, order="none",
                                               skip=~stuck)  # fmt: skip
-                _solve_pass(executor, retry_spec, segments, store, "retry", _Progress(
+                _solve_pass(executor, retry_spec, segments, store, "retry", Progress(
                     0, 0, False), stats)  # fmt: skip
         except KeyboardInterrupt:
             executor.terminate()
