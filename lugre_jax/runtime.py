@@ -83,12 +83,22 @@ def worker_environment() -> dict[str, str]:
     return {"XLA_FLAGS": " ".join(flags), "EQX_ON_ERROR": os.environ.get("EQX_ON_ERROR", "nan")}
 
 
-def configure(cache_dir_override: str | os.PathLike | None = None, *, cache: bool = True) -> None:
+def configure(cache_dir_override: str | os.PathLike | None = None, *, cache: bool = True,
+              solver_environment: bool = True) -> None:  # fmt: skip
     """Enable float64 and (unless `cache=False`) JAX's persistent compilation cache.
 
     The cache directory is `$LUGRE_JAX_CACHE`, else `cache_dir_override`, else
     `~/.cache/lugre_jax/jax_cache`; `LUGRE_JAX_CACHE=off` disables it.
+
+    `solver_environment`: called before JAX and equinox are imported, also set the
+    environment the CLI's solving commands have (`worker_environment`), so that
+    `lj.simulate` loads the solves the CLI exported and compiled instead of tracing them
+    again (`benchmarks/api_vs_cli.py`); later, it can no longer take effect and is left.
     """
+    import sys
+
+    if solver_environment and not {"jax", "equinox"} & set(sys.modules):
+        os.environ.update(worker_environment())
     import jax
 
     jax.config.update("jax_enable_x64", True)
