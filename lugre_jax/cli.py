@@ -475,7 +475,7 @@ def _tls_flags(parser, whose: str) -> None:
 def _worker_flags(parser) -> argparse.ArgumentParser:
     """`lugre-jax worker`'s own options, also where given after ADDRESS (`cmd_worker`)."""
     parser.add_argument("--nworkers", type=_count, default=1, metavar="N",
-                        help="worker processes on this machine (one per core, say)")
+                        help="worker processes on this machine (one per core, say; default 1)")
     parser.add_argument("--no-pin", action="store_true",
                         help="leave each worker free to run on any core (default: each "
                         "pinned to a core no other lugre-jax worker here holds, while one "
