@@ -17,7 +17,7 @@ import threading
 from pathlib import Path
 
 COMPILING = "compiling the solve (first run of this configuration)"
-STARTING = "starting"
+STARTING = "starting: workers, first members"
 POLL_SECONDS = 0.5
 
 
