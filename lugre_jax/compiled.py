@@ -72,13 +72,29 @@ def _export_dir() -> Path | None:
     return None if root is None else root / "exported"
 
 
+def equinox_checks_are_callbacks() -> bool:
+    """Whether equinox's runtime checks (`eqx.error_if`) trace to host callbacks, which an
+    export cannot hold: equinox reads `EQX_ON_ERROR` once, at import, so where it is
+    imported its behaviour is asked (a traced check, public API only), and where it is not
+    the variable is read as equinox will read it."""
+    if "equinox" not in sys.modules:
+        return os.environ.get("EQX_ON_ERROR", "raise") not in ("nan", "off")
+    return _traced_check_has_callback()
+
+
+@functools.cache  # equinox's setting cannot change after its import
+def _traced_check_has_callback() -> bool:
+    import equinox as eqx
+    import jax
+
+    jaxpr = jax.make_jaxpr(lambda x: eqx.error_if(x, x > 0, "probe"))(0.0)
+    return "callback" in str(jaxpr)
+
+
 def exportable() -> bool:
-    """Whether traces here can be exported: equinox was (or, not imported yet, will be)
-    imported with EQX_ON_ERROR=nan."""
-    errors = sys.modules.get("equinox._config")
-    setting = (getattr(errors, "EQX_ON_ERROR", None) if errors is not None
-               else os.environ.get("EQX_ON_ERROR"))  # fmt: skip
-    return setting == "nan" and _export_dir() is not None
+    """Whether traces here can be exported: equinox's checks are not callbacks (it was,
+    or, not imported yet, will be imported with EQX_ON_ERROR=nan)."""
+    return not equinox_checks_are_callbacks() and _export_dir() is not None
 
 
 def _canonical(value):

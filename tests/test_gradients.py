@@ -1,20 +1,15 @@
 """Autodiff through the stiff solve: finite, and equal to exact or finite-difference values."""
 
-import contextlib
 
-import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import lugre_jax as lj
-from lugre_jax.model import cylinder
-from lugre_jax.model.params import PARAM_NAMES, Params
+from lugre_jax.model.params import PARAM_NAMES
 from lugre_jax.model.steady import elasticities
-from lugre_jax.solver import solve
 from lugre_jax.solver.batch import stack
-from lugre_jax.solver.linsolve import CylinderSolve
 from lugre_jax.solver.sensitivity import run_batch_with_jacobian
 
 ABSENT_FROM_STEADY_STATE = ("E", "sigma0", "sigma1", "V0")
@@ -80,43 +75,3 @@ def test_no_nan_gradients_over_four_parameter_corners():
             assert np.all(np.isfinite(np.asarray(value))), key
 
 
-def test_stage_tangents_equal_those_of_lineax_lu():
-    """An implicit step's tangent, with its stages' tangents solved by the Newton
-    iterations' own linear solver (`solve.stage_tangents_by`), equals the one of
-    optimistix's default (lineax's LU: a LAPACK factorization in the compiled step)."""
-    term = diffrax.ODETerm(lambda t, y, p: cylinder.scaled_rates(t, y, p))
-    y0 = tuple(jnp.asarray(v) for v in (0.05, 0.5, 0.9, 0.8))  # scaled, mid-transient
-    chord = diffrax.VeryChord(rtol=1e-10, atol=1e-10, linear_solver=CylinderSolve())
-    solver = diffrax.Kvaerno3(root_finder=chord, scan_kind="lax")  # as under ForwardMode
-
-    def step(theta):  # one step of 1 ms, stiff for the pressure; theta = (m, E)
-        p = Params().replace(m=theta[0], E=theta[1])
-        t0, t1 = jnp.asarray(0.0), jnp.asarray(1e-3)
-        state = solver.init(term, t0, t1, y0, p)
-        return jnp.stack(solver.step(term, t0, t1, y0, p, state, made_jump=False)[0])
-
-    def jacobian(context):
-        with context:  # only the trace matters
-            lowered = jax.jit(jax.jacfwd(step)).lower(jnp.array([82.0, 1e8]))
-        return lowered.as_text(), np.asarray(lowered.compile()(jnp.array([82.0, 1e8])))
-
-    text, ours = jacobian(solve.stage_tangents_by(CylinderSolve()))
-    default_text, reference = jacobian(contextlib.nullcontext())
-    assert "getrf" in default_text and "getrf" not in text
-    scale = np.abs(reference).max(axis=0)
-    np.testing.assert_allclose(ours / scale, reference / scale, atol=1e-12)
-    assert np.all(np.abs(reference).max(axis=0) > 0)
-
-
-def test_solve_traces_with_the_stage_adjoint(monkeypatch):
-    used = []
-
-    def recording(linear_solver):
-        used.append(type(linear_solver).__name__)
-        return contextlib.nullcontext()
-
-    monkeypatch.setattr(solve, "stage_tangents_by", recording)
-    settings = lj.SolverSettings(solver="Kvaerno3", n_save=0, linear_solver="small")
-    jax.eval_shape(lambda p: solve.solve(p, settings.structure(), settings.numbers()).status,
-                   Params())
-    assert used == ["SmallInverse"]

@@ -9,18 +9,67 @@ wide vector instructions; each Newton iteration is then a 4×4 matrix-vector pro
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
-from lineax._solver.misc import (
-    pack_structures,
-    ravel_vector,
-    transpose_packed_structures,
-    unravel_solution,
-)
+import numpy as np
+
+
+class _Structures(eqx.Module):
+    """The operator's output and input structures (leaves' shapes and dtypes, and their
+    trees), static: what a solver's state needs to flatten a vector and shape a solution.
+
+    A copy of the small part of lineax 0.1.1's private module `_solver/misc.py`
+    (`pack_structures`, `ravel_vector`, `unravel_solution`, `transpose_packed_structures`)
+    that these solvers use, so that an upgrade of lineax cannot break them silently."""
+
+    out_leaves: tuple = eqx.field(static=True)
+    out_tree: Any = eqx.field(static=True)
+    in_leaves: tuple = eqx.field(static=True)
+    in_tree: Any = eqx.field(static=True)
+
+    def transpose(self) -> _Structures:
+        return _Structures(self.in_leaves, self.in_tree, self.out_leaves, self.out_tree)
+
+
+def _leaves(structure) -> tuple[tuple, Any]:
+    leaves, tree = jax.tree.flatten(structure)
+    return tuple((tuple(leaf.shape), jnp.dtype(leaf.dtype)) for leaf in leaves), tree
+
+
+def pack_structures(operator: lx.AbstractLinearOperator) -> _Structures:
+    """The structures of `operator` (its `out_structure` and `in_structure`)."""
+    return _Structures(*_leaves(operator.out_structure()), *_leaves(operator.in_structure()))
+
+
+def ravel_vector(vector, structures: _Structures) -> jax.Array:
+    """`vector` (of the operator's output structure) as one flat array, in leaf order."""
+    if jax.tree.structure(vector) != structures.out_tree or any(
+        jnp.shape(leaf) != shape for leaf, (shape, _) in
+        zip(jax.tree.leaves(vector), structures.out_leaves, strict=True)
+    ):  # fmt: skip
+        raise ValueError("vector does not match the operator's output structure")
+    leaves = jax.tree.leaves(vector)
+    dtype = jnp.result_type(*leaves)
+    return jnp.concatenate([jnp.asarray(leaf, dtype).reshape(-1) for leaf in leaves])
+
+
+def unravel_solution(solution: jax.Array, structures: _Structures):
+    """A flat solution in the operator's input structure."""
+    sizes = [math.prod(shape) for shape, _ in structures.in_leaves]
+    splits = jnp.split(solution, np.cumsum(sizes[:-1]).tolist())
+    shaped = [part.reshape(shape).astype(dtype)
+              for part, (shape, dtype) in zip(splits, structures.in_leaves, strict=True)]
+    return jax.tree.unflatten(structures.in_tree, shaped)
+
+
+def transpose_packed_structures(structures: _Structures) -> _Structures:
+    """The structures of the transposed operator."""
+    return structures.transpose()
 
 
 def small_inverse(matrix):

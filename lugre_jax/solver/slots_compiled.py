@@ -40,17 +40,7 @@ def solver(layout: Layout):
             run = build(layout)
             if layout.sensitivity is None:
                 return run
-            from .solve import LINEAR_SOLVERS, stage_tangents_by
-
-            fn = with_tangents(run, layout)
-            # diffrax's implicit stages: tangents by the Newton iterations' own solver.
-            linear = LINEAR_SOLVERS[layout.structure.linear_solver]()
-
-            def traced(*args):
-                with stage_tangents_by(linear):
-                    return fn(*args)
-
-            return traced
+            return with_tangents(run, layout)
 
         _solvers[layout] = exported("slots", trace, example, layout)
     return _solvers[layout]

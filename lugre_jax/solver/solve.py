@@ -6,12 +6,9 @@ batch of `Params` and differentiated with `jax.jacfwd` (forward-mode adjoint).
 
 from __future__ import annotations
 
-import contextlib
-import threading
 from typing import NamedTuple
 
 import diffrax
-import diffrax._solver.runge_kutta as _runge_kutta  # private: `stage_tangents_by`; pinned
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -94,46 +91,6 @@ def term(model: friction.FrictionModel) -> diffrax.ODETerm:
     return diffrax.ODETerm(lambda t, y, params: cylinder.scaled_rates(t, y, params, model))
 
 
-class _OptimistixWithStageAdjoint:
-    """optimistix, except that `root_find` differentiates by `ImplicitAdjoint(linear_solver)`."""
-
-    def __init__(self, linear_solver):
-        self._adjoint = optx.ImplicitAdjoint(linear_solver=linear_solver)
-
-    def __getattr__(self, name):
-        return getattr(optx, name)
-
-    def root_find(self, *args, **kwargs):
-        return optx.root_find(*args, adjoint=self._adjoint, **kwargs)
-
-
-_STAGE_ADJOINT_LOCK = threading.RLock()
-
-
-@contextlib.contextmanager
-def stage_tangents_by(linear_solver):
-    """While a solve is traced, solve the tangents of its implicit stages by `linear_solver`.
-
-    Each implicit stage of diffrax's Runge-Kutta solvers is an `optx.root_find`, which
-    diffrax 0.7 calls with optimistix's default `ImplicitAdjoint`: under `jvp` (or `grad`)
-    every stage's tangent then goes through lineax's `AutoLinearSolver`, a materialized
-    4×4 Jacobian and a batched LAPACK LU, the slow path of the "lu" bench row. diffrax has
-    no argument for it, so its Runge-Kutta module sees, for the duration of the trace, an
-    optimistix whose `root_find` uses the Newton iterations' own linear solver. Only the
-    derivatives change (the adjoint does not enter the primal), and they are the same
-    linear systems solved another way (tested against lineax's LU). The lock keeps two
-    threads of this process from tracing our solve under each other's swap; code of another
-    thread that traces a diffrax Runge-Kutta solver meanwhile would see it too.
-    """
-    with _STAGE_ADJOINT_LOCK:
-        original = _runge_kutta.optx
-        _runge_kutta.optx = _OptimistixWithStageAdjoint(linear_solver)
-        try:
-            yield
-        finally:
-            _runge_kutta.optx = original
-
-
 def _hold_after(ts, ys, t_end, y_end):
     """Entries after the end of the run (+inf in diffrax) → the final time and state, so
     every downstream reduction stays finite (and differentiable)."""
@@ -163,22 +120,21 @@ def solve(params: Params, structure: Structure, numbers: Numbers) -> RawSolution
         if structure.adjoint == "forward"
         else diffrax.RecursiveCheckpointAdjoint()
     )
-    with stage_tangents_by(LINEAR_SOLVERS[structure.linear_solver]()):
-        sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(lambda t, y, args: cylinder.scaled_rates(t, y, args[0], model)),
-            make_solver(structure, numbers),
-            t0=0.0,
-            t1=numbers.t1,
-            dt0=None,
-            y0=(zero, zero, zero, zero),
-            args=(params, limit),
-            saveat=diffrax.SaveAt(subs=subs),
-            stepsize_controller=make_controller(numbers),
-            event=diffrax.Event(_end_of_stroke, root_finder=EVENT_ROOT_FINDER),
-            max_steps=structure.max_steps,
-            adjoint=adjoint,
-            throw=False,
-        )
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(lambda t, y, args: cylinder.scaled_rates(t, y, args[0], model)),
+        make_solver(structure, numbers),
+        t0=0.0,
+        t1=numbers.t1,
+        dt0=None,
+        y0=(zero, zero, zero, zero),
+        args=(params, limit),
+        saveat=diffrax.SaveAt(subs=subs),
+        stepsize_controller=make_controller(numbers),
+        event=diffrax.Event(_end_of_stroke, root_finder=EVENT_ROOT_FINDER),
+        max_steps=structure.max_steps,
+        adjoint=adjoint,
+        throw=False,
+    )
     unscale = lambda ys: tuple(y * s for y, s in zip(ys, scale, strict=True))  # noqa: E731
     t_end = sol.ts[0][0]
     y_end = tuple(y[0] for y in unscale(sol.ys[0]))

@@ -92,14 +92,13 @@ def worker_report(dask_worker=None) -> dict[str, Any]:
     from (`compiled.origins`) and the core it is pinned to (None: unpinned): run on every
     worker by `DaskExecutor`."""
     import os
-    import sys
 
+    from .. import compiled
     from ..runtime import SOLVER_XLA_FLAGS
 
     problems = []
-    config = sys.modules.get("equinox._config")
-    checks = getattr(config, "EQX_ON_ERROR", None) or os.environ.get("EQX_ON_ERROR", "raise")
-    if checks != "nan":
+    checks = os.environ.get("EQX_ON_ERROR", "raise")
+    if compiled.equinox_checks_are_callbacks():
         problems.append(f"EQX_ON_ERROR is {checks!r}, not 'nan': a member's failure raises "
                         "instead of becoming its status, and solves are traced by every worker")
     flags = os.environ.get("XLA_FLAGS", "").split()
@@ -110,8 +109,6 @@ def worker_report(dask_worker=None) -> dict[str, Any]:
     if threads > 1:
         problems.append(f"{threads} threads: two segments share one process and its cores; "
                         "start workers with --nthreads 1")
-    from .. import compiled
-
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     return {"problems": problems, "solves": dict(compiled.origins),
             "core": cores[0] if len(cores) == 1 else None}  # fmt: skip
