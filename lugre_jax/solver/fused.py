@@ -37,9 +37,10 @@ iterations.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -62,6 +63,30 @@ class _Tableau:
 
 _CHORD_ITERATIONS = 2
 NEGLIGIBLE = 1e-3  # a chord increment this far below the tolerance: converged (see above)
+# Jacobian reuse (`jacobian_reuse` > 0, see `ReuseState`): a kept Jacobian is rebuilt
+# before the next step once the slowest chord contraction of a step (the ratio of its two
+# increments, over the stages) is above this bound; chosen on the work-precision
+# measurement of docs/performance.md ("Jacobian reuse").
+SLOW_RATE = 0.2
+# The most lanes whose Jacobians the slot loop rebuilds in one iteration (the others keep
+# theirs one iteration longer): a narrow batch, as the loop finalizes its slots.
+REFRESH_LANES = 32
+
+
+class ReuseState(NamedTuple):
+    """A fused solver's state with Jacobian reuse (every leaf a scalar: rows of the slot
+    loop's state): f at the start of the step, the kept Jacobian J of the vector field
+    (row-major; the Newton matrix I − γhJ is formed and factored from it every step, at
+    that step's γh, so a change of h never makes it stale), the attempts since J was
+    built, and whether J should be rebuilt: `want` (it is old, or the last chord iteration
+    contracted slowly) or `urgent` (a step with the kept J did not converge: rejected, it is
+    retried at the same h with a fresh J)."""
+
+    f0: tuple
+    jac: tuple
+    age: jax.Array
+    want: jax.Array
+    urgent: jax.Array
 
 
 class _FusedKvaerno(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolver):
@@ -78,6 +103,13 @@ class _FusedKvaerno(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
 
     root_finder: optx.AbstractRootFinder
     root_find_max_steps: int = _CHORD_ITERATIONS  # fixed: the iterations are unrolled
+    # 0: the Jacobian is computed at every step (diffrax's VeryChord); N > 0: kept across
+    # steps in `ReuseState` for at most N attempts (see `SLOW_RATE`).
+    jacobian_reuse: int = eqx.field(static=True, default=0)
+    # With reuse, whether the step rebuilds a Jacobian that is due itself (a select per
+    # lane: correct, but the Jacobian is then evaluated at every step) or its caller does,
+    # for a few lanes at a time (`refresh_jacobians`: the slot loop).
+    refresh_in_step: bool = eqx.field(static=True, default=True)
 
     tableau: ClassVar[_Tableau]
     method_order: ClassVar[int]
@@ -87,8 +119,24 @@ class _FusedKvaerno(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
         return self.method_order
 
     def init(self, terms, t0, t1, y0, args):
-        del t1
-        return terms.vf(t0, y0, args)  # first same as last: f at the start of a step
+        f0 = terms.vf(t0, y0, args)  # first same as last: f at the start of a step
+        if not self.jacobian_reuse:
+            return f0
+        jac = self.fresh_jacobian(terms, t0, t1, y0, args, jnp.stack(jax.tree.leaves(f0)))
+        zero = jnp.zeros(())
+        return ReuseState(f0, tuple(jac.reshape(-1)), zero, zero, zero)
+
+    def linearization_point(self, t0, t1, y0v, f0):
+        """Where the step from t0 to t1 linearizes: the first implicit stage's predictor,
+        as diffrax does."""
+        tab, h = self.tableau, t1 - t0
+        return t0 + tab.c[0] * h, y0v + (tab.a[0][0] + tab.gamma * tab.predict[0][0]) * h * f0
+
+    def fresh_jacobian(self, terms, t0, t1, y0, args, f0v):
+        """J at the linearization point of the step from t0 to t1 (no tangent)."""
+        f, y0v, _ = _flat(terms, y0, args)
+        point_t, point = self.linearization_point(t0, t1, y0v, f0v)
+        return jax.lax.stop_gradient(jax.jacfwd(lambda y: f(point_t, y))(point))
 
     def func(self, terms, t0, y0, args):
         return terms.vf(t0, y0, args)
@@ -96,30 +144,36 @@ class _FusedKvaerno(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         chord = self.root_finder
         solver = chord.linear_solver
-        leaves, treedef = jax.tree.flatten(y0)
-        if any(jnp.ndim(leaf) != 0 for leaf in leaves):
-            raise ValueError(f"{type(self).__name__} expects a state of scalars")
-
-        def f(t, y):  # the vector field on the flat (n,) state
-            out = terms.vf(t, jax.tree.unflatten(treedef, list(y)), args)
-            return jnp.stack(jax.tree.leaves(out))
-
-        y0v = jnp.stack(leaves)
+        f, y0v, treedef = _flat(terms, y0, args)
+        leaves = jax.tree.leaves(y0)
+        reuse = self.jacobian_reuse > 0
+        kept = solver_state.f0 if reuse else solver_state
         # First same as last, except after a jump of the solution (jump_ts; none in our
         # solves). A select, not `lax.cond`: a conditional in the loop body made XLA copy
         # the saved-steps buffers each step (2× the cost of a step, measured).
-        f0 = jnp.where(made_jump, f(t0, y0v), jnp.stack(jax.tree.leaves(solver_state)))
+        f0 = jnp.where(made_jump, f(t0, y0v), jnp.stack(jax.tree.leaves(kept)))
         h = t1 - t0
-        # Linearized once per step at the first implicit stage's predictor, as diffrax.
         tab = self.tableau
         g = tab.gamma
-        start = y0v + (tab.a[0][0] + g * tab.predict[0][0]) * h * f0
-        jac = jax.jacfwd(lambda y: f(t0 + tab.c[0] * h, y))(start)
+        if not reuse:
+            # Linearized once per step at the first implicit stage's predictor, as diffrax.
+            start = y0v + (tab.a[0][0] + g * tab.predict[0][0]) * h * f0
+            jac = jax.jacfwd(lambda y: f(t0 + tab.c[0] * h, y))(start)
+        else:
+            n = y0v.shape[0]
+            jac = jnp.stack(solver_state.jac).reshape(n, n)
+            age = solver_state.age
+            if self.refresh_in_step:
+                due = (solver_state.want > 0) | (solver_state.urgent > 0)
+                due |= age >= self.jacobian_reuse
+                jac = jnp.where(due, self.fresh_jacobian(terms, t0, t1, y0, args, f0), jac)
+                age = jnp.where(due, 0.0, age)
         newton = jnp.eye(y0v.shape[0]) - g * h * jax.lax.stop_gradient(jac)
         factored = solver.init(lx.MatrixLinearOperator(newton), {})
 
         fs = [f0]
         converged = jnp.array(True)
+        slowest = jnp.zeros(())
         for a, predict, c in zip(tab.a, tab.predict, tab.c, strict=True):
             ti = t1 if c == 1 else t0 + c * h
             partial = y0v + h * sum(aj * fj for aj, fj in zip(a, fs, strict=False))
@@ -136,6 +190,8 @@ class _FusedKvaerno(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
             rate = sizes[-1] / sizes[-2]
             remaining = sizes[-1] * rate / (1 - rate)
             converged &= (sizes[-1] < NEGLIGIBLE) | ((remaining > 0) & (remaining < chord.kappa))
+            if reuse:  # an increment at rounding level says nothing of the contraction
+                slowest = jnp.maximum(slowest, jnp.where(sizes[-1] < NEGLIGIBLE, 0.0, rate))
             fs.append(fi)
 
         y1v = y0v + h * sum(b * fj for b, fj in zip(tab.b_sol, fs, strict=True))
@@ -148,7 +204,51 @@ class _FusedKvaerno(diffrax.AbstractImplicitSolver, diffrax.AbstractAdaptiveSolv
 
         y1 = tree(y1v)
         dense_info = dict(y0=y0, y1=y1, k=tree(ks))
-        return y1, tree(error), dense_info, tree(fs[-1]), diffrax.RESULTS.successful
+        state = tree(fs[-1])
+        if reuse:
+            age = age + 1
+            want = (age >= self.jacobian_reuse) | ~(slowest <= SLOW_RATE)
+            urgent = ~converged & (age > 1)  # not converged with a J of an earlier step
+            state = ReuseState(state, tuple(jac.reshape(-1)), age, want.astype(age.dtype),
+                               urgent.astype(age.dtype))  # fmt: skip
+        return y1, tree(error), dense_info, state, diffrax.RESULTS.successful
+
+
+def _flat(terms, y0, args):
+    """The vector field on the flat (n,) state, y0 flat, and y0's tree."""
+    leaves, treedef = jax.tree.flatten(y0)
+    if any(jnp.ndim(leaf) != 0 for leaf in leaves):
+        raise ValueError("the fused Kvaerno solvers expect a state of scalars")
+
+    def f(t, y):
+        out = terms.vf(t, jax.tree.unflatten(treedef, list(y)), args)
+        return jnp.stack(jax.tree.leaves(out))
+
+    return f, jnp.stack(leaves), treedef
+
+
+def refresh_jacobians(solver: _FusedKvaerno, terms, t0, t1, y0, args, state: ReuseState,
+                      running) -> ReuseState:
+    """Rebuild the Jacobians that are due in a batch of lanes (every leaf of shape (W,)),
+    at most `REFRESH_LANES` of them, those whose last step did not converge first: each
+    at the linearization point of the lane's next step, from t0 to t1. `solver` has
+    `refresh_in_step=False`; a lane not served keeps its Jacobian (and its flags) for
+    another iteration."""
+    width = t0.shape[0]
+    lanes = min(REFRESH_LANES, width)
+    due = (state.want > 0) | (state.age >= solver.jacobian_reuse)
+    score = jnp.where(running, 2.0 * state.urgent + due, 0.0)
+    top, index = jax.lax.top_k(score, lanes)
+    served = top > 0
+    take = lambda tree: jax.tree.map(lambda leaf: jax.lax.stop_gradient(leaf[index]), tree)  # noqa: E731
+    f0 = jnp.stack(take(state.f0))  # (n, lanes)
+    jac = jax.vmap(solver.fresh_jacobian, in_axes=(None, 0, 0, 0, 0, 1))(
+        terms, take(t0), take(t1), take(y0), take(args), f0)  # (lanes, n, n)
+    rows = jnp.stack(state.jac)  # (n², W)
+    rows = rows.at[:, index].set(jnp.where(served, jac.reshape(lanes, -1).T, rows[:, index]))
+    clear = lambda leaf, value: leaf.at[index].set(jnp.where(served, value, leaf[index]))  # noqa: E731
+    return ReuseState(state.f0, tuple(rows), clear(state.age, 0.0), clear(state.want, 0.0),
+                      clear(state.urgent, 0.0))  # fmt: skip
 
 
 class FusedKvaerno3(_FusedKvaerno):

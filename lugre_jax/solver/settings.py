@@ -50,6 +50,8 @@ class SolverSettings:
       diffrax's default I-control (0/1), 1.2× the members/s and the worst plateau error
       5e-6 instead of 1.4e-5.
     - `kappa`: the chord iteration's convergence constant (None: the solver's default).
+    - `jacobian_reuse`: a fused solver keeps each member's Jacobian for up to this many
+      steps (0: a new one every step; `fused.ReuseState`, docs/performance.md).
     """
 
     t1: float = 2.0
@@ -69,6 +71,7 @@ class SolverSettings:
     pcoeff: float = 0.3
     icoeff: float = 0.3
     kappa: float | None = None
+    jacobian_reuse: int = 0
 
     def __post_init__(self):
         if self.solver not in SOLVER_NAMES:
@@ -101,6 +104,9 @@ class SolverSettings:
             raise ValueError(f"adjoint must be 'recursive' or 'forward', got '{self.adjoint}'")
         if self.kappa is not None and not 0 < self.kappa < 1:
             raise ValueError(f"kappa must lie in (0, 1), got {self.kappa}")
+        if self.jacobian_reuse < 0 or (self.jacobian_reuse and self.solver not in FUSED_SOLVERS):
+            raise ValueError(f"jacobian_reuse must be >= 0, and 0 for {self.solver}, got "
+                             f"{self.jacobian_reuse}")
 
     def structure(self) -> Structure:
         """What a compiled solve depends on: part of every cache key."""
@@ -112,6 +118,7 @@ class SolverSettings:
             n_save=self.n_save,
             max_steps=self.max_steps,
             n_gates=len(self.gates),
+            jacobian_reuse=self.jacobian_reuse,
         )
 
     def numbers(self) -> Numbers:
@@ -144,6 +151,7 @@ class Structure:
     n_save: int
     max_steps: int
     n_gates: int
+    jacobian_reuse: int = 0
 
 
 class Numbers(NamedTuple):

@@ -151,7 +151,7 @@ def build(layout: Layout):
         Arguments and results are tuples of scalars (rows of the slots' state under
         `vmap`), not stacked vectors: batched, those would be (W, n) arrays to transpose.
         """
-        solver = make_solver(structure, numbers, forward=forward)
+        solver = make_solver(structure, numbers, forward=forward, in_loop=True)
         controller = make_controller(numbers)
         y1, y_error, dense, state1, _ = solver.step(vector_field, t_prev, t_next, y, p,
                                                     solver_state.unpack(state), False)  # fmt: skip
@@ -159,6 +159,10 @@ def build(layout: Layout):
         keep, t_prev_new, t_next_new, _, (inv0, inv1, _), _ = controller.adapt_step_size(
             t_prev, t_next, y, y1, p, y_error, solver.error_order(vector_field), (*inv, False)
         )
+        retry = solver_state.retry(solver_state.pack(state1))  # with a fresh J, same h
+        if retry is not None:
+            t_prev_new, t_next_new, inv0, inv1 = (jnp.where(retry, a, b) for a, b in zip(
+                (t_prev, t_next, *inv), (t_prev_new, t_next_new, inv0, inv1), strict=True))
         # The physical state at both ends of the step and its derivatives times the step:
         # the cubic Hermite interpolant of diffrax's Kvaerno solvers (dense output).
         scale = cylinder.state_scale(p)
@@ -181,9 +185,10 @@ def build(layout: Layout):
         clock, counts = slots.clock, slots.counts
         running = counts[PHASE] == RUNNING
         t_prev, t_next = clock[T_PREV], clock[T_NEXT]
+        state = solver_state.refresh(tuple(slots.state[4:]), vector_field, t_prev, t_next,
+                                     tuple(slots.state[:4]), p, running)  # fmt: skip
         keep, t_prev_new, t_next_new, inv, y1, state1, ends = attempt_all(
-            t_prev, t_next, tuple(clock[INV]), tuple(slots.state[:4]),
-            tuple(slots.state[4:]), p, numbers,
+            t_prev, t_next, tuple(clock[INV]), tuple(slots.state[:4]), state, p, numbers,
         )  # fmt: skip
         keep = keep & running
         # diffeqsolve's book-keeping: never past t1; within 100 ULP of it, onto it.
@@ -268,7 +273,10 @@ def build(layout: Layout):
         return Slots(
             params=slots.params,
             clock=jax.lax.stop_gradient(new_clock),
-            state=jnp.where(keep, jnp.stack(y1 + state1), slots.state),
+            state=jnp.where(keep, jnp.stack(y1 + state1), slots.state) if not solver_state.reuse
+            else jnp.concatenate([jnp.where(keep, jnp.stack(y1), slots.state[:4]),
+                                  solver_state.merge(keep, running, jnp.stack(state1),
+                                                     jnp.stack(state))]),  # fmt: skip
             last=jnp.where(keep, point, last),
             tracks=jnp.concatenate([new_tracks[name] for name in tracks.rows]),
             flags=jax.lax.stop_gradient(new_flags),

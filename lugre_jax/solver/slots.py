@@ -153,8 +153,8 @@ def output_columns(layout: Layout) -> tuple[str, ...]:
 def state_size(structure: Structure) -> int:
     """Leaves of the solver's state: a fused solver keeps f at the start of the step (one
     per state); others are asked (which imports diffrax)."""
-    if structure.solver in FUSED_SOLVERS:
-        return 4
+    if structure.solver in FUSED_SOLVERS:  # with reuse, `fused.ReuseState`: f, J, 3 flags
+        return 4 + (4 * 4 + 3 if structure.jacobian_reuse else 0)
     from .solver_state import SolverState
 
     return SolverState(structure).size

@@ -58,13 +58,17 @@ def _stack_state(t, y, args):
     return jnp.stack(y)
 
 
-def make_solver(structure: Structure, numbers: Numbers, *, forward: bool = False):
+def make_solver(structure: Structure, numbers: Numbers, *, forward: bool = False,
+                in_loop: bool = False):
     """The structure's diffrax solver, its chord iteration's tolerances those of the
     step-size controller and its κ `numbers.kappa` (see `settings.DEFAULT_KAPPA`).
 
     `forward`: to be differentiated in forward mode outside `diffeqsolve` (which sets
     this itself): diffrax's Runge-Kutta stages then loop with `lax` rather than with
-    checkpoints, which only reverse mode can go through."""
+    checkpoints, which only reverse mode can go through.
+
+    `in_loop`: for the slot loop, which rebuilds the kept Jacobians of a fused solver with
+    `jacobian_reuse` itself (`fused.refresh_jacobians`)."""
     root_finder = diffrax.VeryChord(
         rtol=numbers.rtol,
         atol=numbers.atol,
@@ -72,6 +76,8 @@ def make_solver(structure: Structure, numbers: Numbers, *, forward: bool = False
         linear_solver=LINEAR_SOLVERS[structure.linear_solver](),
     )
     kind = {"scan_kind": "lax"} if forward and structure.solver not in FUSED_SOLVERS else {}
+    if structure.jacobian_reuse:
+        kind = {"jacobian_reuse": structure.jacobian_reuse, "refresh_in_step": not in_loop}
     return SOLVERS[structure.solver](root_finder=root_finder, **kind)
 
 
