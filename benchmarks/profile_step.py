@@ -2,7 +2,7 @@
 
     .venv/bin/python -m benchmarks.profile_step [--width 256] [--members 2048]
         [--repeats 3] [--solvers FusedKvaerno3 FusedKvaerno4 ...] [--linear-solver cylinder]
-        [--quick]
+        [--jacobian-reuse 0 10 ...] [--quick]
 
 At one width W (slots of the loop, lanes of a `vmap`), the sweep's settings (t1 = 1.5 s,
 rtol = atol = 1e-6, max_steps 2048, n_save 0, the solver and Newton linear solver as
@@ -12,7 +12,8 @@ lane and iteration (an iteration: one attempted step in each of the W lanes) of:
 - `vector field`: one evaluation of the scaled vector field (`solve.term`);
 - `step`: the solver's bare `step` (diffrax's `Kvaerno3`/`Kvaerno4`, or a fused one, built by
   `solve.make_solver`), `vmap`-ed, repeated at fixed mid-transient points: each lane's
-  last accepted step (its start, size and solver state) in 64 controlled steps from rest;
+  last accepted step (its start, size and solver state) in 64 controlled steps from rest
+  (with `--jacobian-reuse`, as the slot loop runs it: with its kept Jacobian, none built);
 - `step + controller`: the same step followed by diffrax's `PIDController.adapt_step_size`
   (`solve.make_controller`), each lane accepting or rejecting and going on from those
   points as `diffeqsolve` does: the slot loop's `attempt` without its metrics (its rejected
@@ -25,6 +26,18 @@ lane and iteration (an iteration: one attempted step in each of the W lanes) of:
 - `chunks`: the chunked path (batching "chunks", W members per `vmap`-ed `diffeqsolve`
   with the sweep's metrics), wall time ÷ its iterations (each chunk runs for its slowest
   member's steps).
+
+And per step (`per_step`), for each solver (and `jacobian_reuse` value):
+
+- `evaluations per attempt`: vector-field evaluations of one attempted step, counted on
+  its trace (a Jacobian counts one per state: `jax.jacfwd`'s directional derivatives),
+  with reuse the Jacobians as often as they were built;
+- `attempts per accepted`: from W members' controlled steps from rest to t1 (as
+  `diffeqsolve` takes them), and so `evaluations per accepted` step;
+- `floor ns per accepted step`: those evaluations × the vector field's ns, what a step
+  would cost were it nothing but its evaluations;
+- `ns per member step`: the slot loop's wall time ÷ the members' own attempted steps
+  (its ns per lane-iteration ÷ occupancy), and per accepted step.
 
 The first three are compiled `fori_loop`s of `--reps` iterations (dispatch amortized; a
 vanishing multiple of each result is fed back so that nothing is hoisted); the two paths
@@ -110,7 +123,8 @@ def bare_parts(settings, members: dict, width: int, reps: int, repeats: int) -> 
         return jax.lax.fori_loop(0, reps, body, y)
 
     def step_loop(p, numbers, point):
-        solver, _ = parts(numbers)
+        # With reuse, the step as the slot loop runs it: with the kept Jacobian, none built.
+        solver = make_solver(structure, numbers, in_loop=True)
         t_prev, t_next, _, y, state = point
 
         def body(_, y):
@@ -121,17 +135,70 @@ def bare_parts(settings, members: dict, width: int, reps: int, repeats: int) -> 
     def controlled_loop(p, numbers, point):
         return jax.lax.fori_loop(0, reps, lambda _, c: controlled(p, numbers, c)[0], point)
 
+    def counted_run(p, numbers):
+        """Controlled steps from rest to t1: attempts, accepted steps, Jacobians built."""
+        reuse = structure.jacobian_reuse > 0
+
+        def more(c):
+            return (c[0][0] < numbers.t1) & (c[1] < settings.max_steps)
+
+        def body(c):
+            carry, attempts, accepted, built = c
+            carry1, keep = controlled(p, numbers, carry)
+            # With reuse, a state whose Jacobian is one attempt old was built for this step.
+            fresh = (controlled_state(p, numbers, carry).age == 1) if reuse else True
+            return carry1, attempts + 1, accepted + keep, built + fresh
+
+        zero = jnp.zeros((), jnp.int64)
+        return jax.lax.while_loop(more, body, (start(p, numbers), zero, zero, zero))[1:]
+
+    def controlled_state(p, numbers, carry):
+        solver, _ = parts(numbers)
+        t_prev, t_next, _, y, state = carry
+        return solver.step(vector_field, t_prev, t_next, y, p, state, False)[3]
+
     batched = lambda fn: jax.jit(jax.vmap(fn, in_axes=(0, None, 0)))  # noqa: E731
     point = jax.block_until_ready(jax.jit(jax.vmap(after_warmup, in_axes=(0, None)))(
         params, numbers))  # fmt: skip
-    out = {}
+    attempts, accepted, built = (np.asarray(a, float) for a in jax.jit(jax.vmap(
+        counted_run, in_axes=(0, None)))(params, numbers))  # fmt: skip
+    chord, jacobian = evaluations(structure, numbers, vector_field, point, params)
+    per_accepted = (chord * attempts.sum() + jacobian * built.sum()) / accepted.sum()
+    out = {"evaluations_per_attempt": chord + jacobian * built.sum() / attempts.sum(),
+           "attempts_per_accepted": attempts.sum() / accepted.sum(),
+           "evaluations_per_accepted": per_accepted}  # fmt: skip
     for name, fn in (("vector field", field_loop), ("step", step_loop),
                      ("step + controller", controlled_loop)):  # fmt: skip
         fn = batched(fn)
         seconds, _ = median_time(lambda fn=fn: jax.block_until_ready(fn(params, numbers, point)),
                                  repeats)  # fmt: skip
         out[name] = 1e9 * seconds / reps / width
+    out["floor"] = per_accepted * out["vector field"]  # ns per accepted step: evaluations only
     return out
+
+
+def evaluations(structure, numbers, vector_field, point, params) -> tuple[int, int]:
+    """Vector-field evaluations of one attempted step of the slot loop, counted on its
+    trace: those of the chord iterations, and those of a Jacobian (`jax.jacfwd`: one
+    directional derivative per state, each about one evaluation's work)."""
+    import jax
+
+    from lugre_jax.solver.solve import make_solver
+
+    solver = make_solver(structure, numbers)
+    calls = []
+
+    class Counting:
+        def vf(self, t, y, args):
+            calls.append(1)
+            return vector_field.vf(t, y, args)
+
+    t_prev, t_next, _, y, state = jax.tree.map(lambda a: a[0], point)
+    p = jax.tree.map(lambda a: a[0], params)
+    jax.eval_shape(lambda: solver.step(Counting(), t_prev, t_next, y, p, state, False))
+    # Not counted: the Jacobian, traced as one call, and f after a jump, which XLA removes
+    # where `made_jump` is False at trace time (the slot loop; diffeqsolve traces it).
+    return len(calls) - 2, len(y)
 
 
 def path_cost(settings, members: dict, width: int, batching: str, repeats: int) -> dict:
@@ -166,6 +233,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--solvers", nargs="+", default=SOLVERS[:2], choices=SOLVERS)
     parser.add_argument("--linear-solver", default="cylinder", choices=["cylinder", "small", "lu"])
+    parser.add_argument("--jacobian-reuse", type=int, nargs="+", default=[0],
+                        help="settings.jacobian_reuse values to profile (fused solvers)")
     parser.add_argument("--quick", action="store_true", help="width 64, 256 members, 1 repeat")
     args = parser.parse_args(argv)
     if args.quick:
@@ -177,15 +246,27 @@ def main(argv=None) -> int:
     members = four_param_members(args.members)
     default = sweep_config(args.members).simulation
     rows = []
-    for solver in args.solvers:
-        settings = dataclasses.replace(default, solver=solver, linear_solver=args.linear_solver)
+    cases = [(solver, reuse) for solver in args.solvers
+             for reuse in (args.jacobian_reuse if solver.startswith("Fused") else [0])]
+    for solver, reuse in cases:
+        settings = dataclasses.replace(default, solver=solver, linear_solver=args.linear_solver,
+                                       jacobian_reuse=reuse)  # fmt: skip
         parts = bare_parts(settings, members, args.width, args.reps, args.repeats)
+        counts = {k: parts.pop(k) for k in ("evaluations_per_attempt", "attempts_per_accepted",
+                                            "evaluations_per_accepted")}  # fmt: skip
         slots = path_cost(settings, members, args.width, "slots", args.repeats)
         chunks = path_cost(settings, members, args.width, "chunks", args.repeats)
-        row = {"solver": solver, "linear_solver": args.linear_solver, "width": args.width,
+        # ns per member-step: the slot loop's wall time ÷ the members' own attempted steps,
+        # and per accepted step (× attempts per accepted step of the controlled runs).
+        per_attempt = slots["ns"] / slots["occupancy"]
+        counts["ns_per_member_step"] = per_attempt
+        counts["ns_per_accepted_member_step"] = per_attempt * counts["attempts_per_accepted"]
+        counts["floor_ns_per_accepted_step"] = parts.pop("floor")
+        name = solver if not reuse else f"{solver} reuse {reuse}"
+        row = {"solver": name, "linear_solver": args.linear_solver, "width": args.width,
                "members": args.members, "ns_per_lane_iteration": {
                    **parts, "slot loop": slots["ns"], "chunks": chunks["ns"]},
-               "slots": slots, "chunks": chunks}  # fmt: skip
+               "per_step": counts, "slots": slots, "chunks": chunks}  # fmt: skip
         rows.append(row)
         print(json.dumps(row), flush=True)
     print(f"\nns per lane and iteration, width {args.width}, {args.members} members (× step)")
@@ -193,6 +274,8 @@ def main(argv=None) -> int:
     for name in rows[0]["ns_per_lane_iteration"]:
         costs = [r["ns_per_lane_iteration"] for r in rows]
         lines.append((name, *(f"{c[name]:.0f} ({c[name] / c['step']:.2f}×)" for c in costs)))
+    for name in rows[0]["per_step"]:
+        lines.append((name.replace("_", " "), *(f"{r['per_step'][name]:.2f}" for r in rows)))
     widths = [max(len(line[i]) for line in lines) for i in range(len(lines[0]))]
     for line in lines:
         print("  ".join(cell.rjust(w) for cell, w in zip(line, widths, strict=True)))

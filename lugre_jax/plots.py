@@ -262,7 +262,49 @@ def gate_comparison(measured, model, gates, path: str | Path) -> Path:
     return _save(fig, path)
 
 
-def work_precision(rows, path: str | Path) -> Path:
+def work_precision(solvers: dict, path: str | Path) -> Path:
+    """The bench's work-precision figure: members/s against the worst (solid) and median
+    (dotted) error of v(t1), per solver over its tolerances, defaults circled; with
+    sensitivities, a second panel against the worst elasticity error. From the solvers
+    section's `work_precision` rows (older results: its `rows`, one panel)."""
+    wp = solvers.get("work_precision")
+    if wp is None:
+        return _work_precision_rows(solvers["rows"], path)
+    kinds = [k for k in ("plain", "sensitivity") if any(r["kind"] == k for r in wp["rows"])]
+    fig, axes = plt.subplots(1, len(kinds), figsize=(7.5 * len(kinds), 5), squeeze=False)
+    for ax, kind in zip(axes[0], kinds, strict=True):
+        lines: dict[str, list] = {}
+        for row in wp["rows"]:
+            if row["kind"] == kind:
+                lines.setdefault(row["solver"], []).append(row)
+        for solver, items in lines.items():
+            items = sorted(items, key=lambda r: r["tol"])
+            speed = [r["members_per_s"] for r in items]
+            key = "err_max" if kind == "plain" else "elasticity_err_max"
+            worst = [max(r[key], 1e-16) for r in items]
+            (line,) = ax.plot(speed, worst, "o-", label=f"{solver} (worst)")
+            if kind == "plain":
+                ax.plot(speed, [max(r["err_median"], 1e-16) for r in items], ":x",
+                        color=line.get_color(), label=f"{solver} (median)")  # fmt: skip
+            for r, x, y in zip(items, speed, worst, strict=True):
+                ax.annotate(f"{r['tol']:g}", (x, y), fontsize=6, xytext=(3, 3),
+                            textcoords="offset points")  # fmt: skip
+                if r["default"]:
+                    ax.scatter([x], [y], s=160, facecolors="none", edgecolors="k", zorder=3)
+        if kind == "plain":
+            ax.axhline(wp["error_target"], color="grey", lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("members/s (one process)")
+        ax.set_ylabel("relative error of v(t1)" if kind == "plain"
+                      else "worst elasticity error of v(t1)")  # fmt: skip
+        ax.set_title(f"work-precision, {kind} (circled: defaults; labels: rtol = atol)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def _work_precision_rows(rows, path: str | Path) -> Path:
     """Worst error against the tight reference vs members/s, one line per solver group."""
     fig, ax = plt.subplots(figsize=(7.5, 5))
     groups: dict[str, list] = {}

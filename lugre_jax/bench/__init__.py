@@ -63,10 +63,25 @@ def run_bench(out_dir: str | Path, *, quick: bool = False, readme: str | Path | 
         result.setdefault("ran", {})[section] = ran
         # Written after each section: a section that fails loses only itself.
         result.update(load_average=ran["load_average"],
-                      cpu_steal_fraction=ran["cpu_steal_fraction"], **provenance())
+                      cpu_steal_fraction=ran["cpu_steal_fraction"], cpu_flags=_cpu_flags(),
+                      **provenance())  # fmt: skip
         path.write_text(json.dumps(result, indent=2) + "\n")
     render(out, readme)
     return result
+
+
+def _cpu_flags() -> list[str] | None:
+    """The CPU's vector-instruction flags that XLA's code generation and CVODES's build can
+    use (AVX, FMA, AVX2, AVX-512), from /proc/cpuinfo; None where it cannot be read."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                flags = line.split(":", 1)[1].split()
+                return sorted(f for f in flags if f in ("avx", "fma", "avx2")
+                              or f.startswith("avx512"))  # fmt: skip
+    except OSError:
+        pass
+    return None
 
 
 def _cpu_times() -> list[int] | None:
@@ -97,7 +112,7 @@ def render(out_dir: str | Path, readme: str | Path | None = None) -> dict:
     out = Path(out_dir)
     result = json.loads((out / "bench.json").read_text())
     if "solvers" in result:
-        plots.work_precision(result["solvers"]["rows"], out / "work_precision.png")
+        plots.work_precision(result["solvers"], out / "work_precision.png")
     if "endtoend" in result:
         plots.end_to_end(result["endtoend"], out / "end_to_end.png")
     (out / "bench.md").write_text(report.markdown(result))

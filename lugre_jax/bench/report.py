@@ -20,7 +20,9 @@ def machine_line(result: dict) -> str:
     machine = result["machine"]
     steal = result.get("cpu_steal_fraction")
     stolen = "" if steal is None else f"; CPU steal during the run {100 * steal:.1f} %"
-    return (f"Machine: {machine['cpu']}, {machine['cores']} cores; load average at the end "
+    flags = result.get("cpu_flags")
+    flags = "" if flags is None else f" ({' '.join(flags) or 'no AVX'})"
+    return (f"Machine: {machine['cpu']}{flags}, {machine['cores']} cores; load average at the end "
             f"{result['load_average'][0]:.2f}{stolen}. Same members on both sides (the "
             f"four-parameter ranges of `sweeps/four_params.toml`, t1 = {result['t1']} s); "
             f"medians of alternating runs; the machine is shared, so compare within this run, "
@@ -124,6 +126,27 @@ def solver_lines(solvers: dict) -> list[str]:
         lock = f"{row['lockstep']:.3f}" if "lockstep" in row else ""
         lines.append(f"| {row['name']} | {row['members']} | {_fmt(row['members_per_s'])} | "
                      f"{row['err_vs_reference_max']:.1e} | {lock} |")  # fmt: skip
+    wp = solvers.get("work_precision")
+    if wp:
+        lines += ["", f"**Work-precision** (`work_precision.png`; error of v(t1) against CVODES "
+                  f"at {wp['reference_tol']:g}, elasticities against CVODES forward "
+                  f"sensitivities at {wp['elasticity_reference_tol']:g}; * the defaults):", "",
+                  "| solver | rtol = atol | members/s | worst error | median error "
+                  "| members/s with sensitivities | worst elasticity error |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+        plain = [r for r in wp["rows"] if r["kind"] == "plain"]
+        sens = {(r["solver"], r["tol"]): r for r in wp["rows"] if r["kind"] == "sensitivity"}
+        for r in plain:
+            s = sens.get((r["solver"], r["tol"]))
+            extra = (f"{_fmt(s['members_per_s'])} | {s['elasticity_err_max']:.1e}" if s
+                     else " | ")  # fmt: skip
+            lines.append(f"| {r['solver']}{' *' if r['default'] else ''} | {r['tol']:g} | "
+                         f"{_fmt(r['members_per_s'])} | {r['err_max']:.1e} | "
+                         f"{r['err_median']:.1e} | {extra} |")  # fmt: skip
+        chosen = "; ".join(f"{side}: {c['solver']} at {c['tol']:g}"
+                           for side, c in wp["chosen"].items())  # fmt: skip
+        lines += ["", f"Fastest within a worst error of {wp['error_target']:g} (what the "
+                  f"end-to-end section compares): {chosen}."]  # fmt: skip
     side = solvers.get("side_by_side")
     if side:
         parts = [f"{side['speedup_median'][name]:.2f}× ({_range(v)}) {name}"

@@ -2,7 +2,14 @@
 `diffeqsolve`, plain and with sensitivities) against every peer, on the same members.
 
 All in this process (one core), except CVODES on 2 processes. Accuracy is v(t1) against
-CVODES at rtol = atol = 1e-11 (the tight reference) and against the exact steady state.
+CVODES at rtol = atol = 1e-12 (the tight reference) and against the exact steady state.
+
+The work-precision figure (`work_precision_rows`): FusedKvaerno3/4/5 in the slot loop at
+rtol = atol 1e-4 to 1e-8 and serial CVODES at 1e-5 to 1e-9, each point timed, with the
+worst and median error of v(t1), and with sensitivities the worst error of the
+elasticities (θ/v)·∂v/∂θ against CVODES forward sensitivities at 1e-11. The fastest
+setting of each side whose worst error is within `ERROR_TARGET` is what the end-to-end
+section compares (`chosen`).
 """
 
 from __future__ import annotations
@@ -16,6 +23,11 @@ from .members import T1, WRT, alternate, four_param_members, median_time, sweep_
 
 SENSITIVITY = (("v_plateau",), WRT)
 ERROR_TARGET = 1e-5  # worst v(t1) error against the tight reference
+REFERENCE_TOL = 1e-12  # CVODES's rtol = atol for the reference v(t1)
+ELASTICITY_REFERENCE_TOL = 1e-11  # and for the reference elasticities
+WORK_PRECISION = {"engine": ("FusedKvaerno3", "FusedKvaerno4", "FusedKvaerno5"),
+                  "engine_tolerances": (1e-4, 1e-5, 1e-6, 1e-7, 1e-8),
+                  "cvodes_tolerances": (1e-5, 1e-6, 1e-7, 1e-8, 1e-9)}  # fmt: skip
 SIDE_BY_SIDE_ROUNDS = 7
 RETRY = {"width": 16, "segment": 256, "max_steps": 50_000}  # the sweep's second pass
 
@@ -81,7 +93,8 @@ def solver_rows(quick: bool) -> dict:
     repeats = 1 if quick else 3
     members = four_param_members(n)
     params = stack(members)
-    reference = cvodes.solve_members(members, t1=T1, rtol=1e-11, atol=1e-11)["v_end"]
+    reference = cvodes.solve_members(members, t1=T1, rtol=REFERENCE_TOL,
+                                     atol=REFERENCE_TOL)["v_end"]  # fmt: skip
     exact = np.asarray(jax.vmap(lambda p: steady_state(p).v)(params))
     rows = []
 
@@ -137,6 +150,8 @@ def solver_rows(quick: bool) -> dict:
              f"CVODES rtol={peer_tol:g}, serial": lambda: cvodes.solve_members(
                  members, t1=T1, rtol=peer_tol, atol=peer_tol)}  # fmt: skip
     out = {"members": n, "rows": rows, "peer_rtol": peer_tol}
+    out["work_precision"] = work_precision_rows(members, default, reference, peer_tol, quick,
+                                                repeats)  # fmt: skip
     if quick:
         out["side_by_side"] = side_by_side(lambda: slots()[0], peers, 1)
         return out
@@ -155,6 +170,80 @@ def solver_rows(quick: bool) -> dict:
     out["sensitivity"] = sensitivity_rows(members, default, slots)
     out["lockstep"] = lockstep_rows(default)
     return out
+
+
+def work_precision_rows(members: dict, default, reference, peer_tol: float, quick: bool,
+                        repeats: int) -> dict:  # fmt: skip
+    """Each solver's time and error at each tolerance of `WORK_PRECISION` (`quick`: the
+    default solver at its tolerance and CVODES at the peer's, no sensitivities): `plain`
+    (worst and median relative error of v(t1) against `reference`) and `sensitivity`
+    (worst absolute error of the elasticities of v(t1) to `WRT` against CVODES forward
+    sensitivities at `ELASTICITY_REFERENCE_TOL`), the defaults (the engine's, and the
+    peer's `peer_tol`) marked; `chosen`: the
+    fastest plain setting of each side within `ERROR_TARGET`."""
+    from ..peers import cvodes
+
+    n = len(reference)
+    engines = (default.solver,) if quick else WORK_PRECISION["engine"]
+    engine_tols = (default.rtol,) if quick else WORK_PRECISION["engine_tolerances"]
+    cvodes_tols = (peer_tol,) if quick else WORK_PRECISION["cvodes_tolerances"]
+    kinds = ("plain",) if quick else ("plain", "sensitivity")
+    exact = None
+    if "sensitivity" in kinds:
+        exact = cvodes.solve_members_sensitivity(members, WRT, t1=T1,
+                                                 rtol=ELASTICITY_REFERENCE_TOL,
+                                                 atol=ELASTICITY_REFERENCE_TOL)  # fmt: skip
+        exact = exact["d_v_end"] * np.stack([members[p] for p in WRT], axis=1) / exact[
+            "v_end"][:, None]  # fmt: skip
+
+    def errors(v, elasticity=None) -> dict:
+        err = np.abs(np.asarray(v) / reference - 1)
+        out = {"err_max": float(np.max(err)), "err_median": float(np.median(err))}
+        if elasticity is not None:
+            out["elasticity_err_max"] = float(np.nanmax(np.abs(elasticity - exact)))
+        return out
+
+    rows = []
+
+    def record(row):
+        rows.append(row)
+        print(json.dumps({"work_precision": row}), flush=True)
+
+    for solver in engines:
+        for tol in engine_tols:
+            settings = dataclasses.replace(default, solver=solver, rtol=tol, atol=tol)
+            for kind in kinds:
+                run = engine(members, settings, sensitivity=SENSITIVITY if kind != "plain"
+                             else None)  # fmt: skip
+                seconds, (v, _, columns) = median_time(run, repeats)
+                elasticity = None if kind == "plain" else np.stack(
+                    [columns[f"d_v_plateau_d_{p}"] * members[p] / v for p in WRT], axis=1)
+                record({"side": "engine", "solver": solver, "tol": tol, "kind": kind,
+                        "seconds": seconds, "members_per_s": n / seconds,
+                        "default": settings == default, **errors(v, elasticity)})  # fmt: skip
+    for tol in cvodes_tols:
+        for kind in kinds:
+            if kind == "plain":
+                solve = lambda tol=tol: cvodes.solve_members(members, t1=T1, rtol=tol, atol=tol)  # noqa: E731
+            else:
+                solve = lambda tol=tol: cvodes.solve_members_sensitivity(  # noqa: E731
+                    members, WRT, t1=T1, rtol=tol, atol=tol)
+            seconds, out = median_time(solve, repeats, warmup=False)
+            elasticity = None if kind == "plain" else (
+                out["d_v_end"] * np.stack([members[p] for p in WRT], axis=1)
+                / out["v_end"][:, None])  # fmt: skip
+            record({"side": "CVODES", "solver": "CVODES serial", "tol": tol, "kind": kind,
+                    "seconds": seconds, "members_per_s": n / seconds, "default": tol == peer_tol,
+                    **errors(out["v_end"], elasticity)})  # fmt: skip
+    chosen = {}
+    for side in ("engine", "CVODES"):
+        within = [r for r in rows if r["side"] == side and r["kind"] == "plain"
+                  and r["err_max"] <= ERROR_TARGET]  # fmt: skip
+        if within:
+            best = max(within, key=lambda r: r["members_per_s"])
+            chosen[side] = {"solver": best["solver"], "tol": best["tol"]}
+    return {"rows": rows, "chosen": chosen, "error_target": ERROR_TARGET,
+            "reference_tol": REFERENCE_TOL, "elasticity_reference_tol": ELASTICITY_REFERENCE_TOL}
 
 
 def sensitivity_rows(members, default, slots) -> dict:
