@@ -6,8 +6,8 @@ each implicit stage as an optimistix root find (a while loop of chord iterations
 batching rules is most of a cold compile. Here the same methods (diffrax's own tableaus,
 predictors, linearization point, chord iteration and convergence test, as `Kvaerno*` with
 `VeryChord`) are written out: each implicit stage exactly two chord iterations, no inner
-loop at all. Measured (2026-12-12, chunks of 256, alternating): trace + compile 9.4-9.7 s
-against 15.4-17.0 s for `Kvaerno3` (fresh processes).
+loop at all: a shorter cold trace and compile (`python -m benchmarks.fused_vs_diffrax`
+measures both).
 
 Two differences from diffrax's convergence test:
 - where two chord iterations have not converged, diffrax iterates on (up to 10 times) and
@@ -33,6 +33,17 @@ Derivatives: the Newton matrix is a constant of the step (`stop_gradient`), so a
 goes through the same two chord iterations as the state, converging to the stage's
 implicit-function derivative at the same rate; reverse mode differentiates the unrolled
 iterations.
+
+Jacobian reuse (`jacobian_reuse` > 0, an option; off by default): each lane keeps its
+Jacobian across steps (`ReuseState`), as CVODES does, and the slot loop rebuilds it for a
+few lanes at a time (`refresh_jacobians`: under `vmap` a per-lane select would still
+evaluate it in every lane) when it is old, when the chord iteration contracted slowly, or,
+first, when a step with it did not converge (that step is retried at the same h). Only the
+iteration changes, not the method: the residual is exact, so the stages converge to the
+same solutions and the tangents to the same derivatives. On the bench's members it is
+slower (docs/performance.md, "Jacobian reuse"): the Jacobian is a small part of a step
+here, and two chord iterations with a Jacobian of an earlier step often miss the
+convergence test, each miss a whole attempt more.
 """
 
 from __future__ import annotations

@@ -1,7 +1,10 @@
 """One member's solve: diffrax Kvaerno on the scaled vector field, status per member.
 
 Pure JAX and free of Python control flow on values, so it can be `jit`-ed, `vmap`-ed over a
-batch of `Params` and differentiated with `jax.jacfwd` (forward-mode adjoint).
+batch of `Params` and differentiated with `jax.jacfwd` (forward-mode adjoint). diffrax's own
+Kvaerno solvers differentiate their implicit stages by optimistix's default implicit
+adjoint (lineax's LU; diffrax has no argument for another); the fused solvers, the sweeps'
+default, differentiate their unrolled chord iterations.
 """
 
 from __future__ import annotations
