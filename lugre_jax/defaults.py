@@ -39,6 +39,9 @@ API: dict[str, Any] = {
     "pcoeff": 0.3,
     "icoeff": 0.3,
     "kappa": None,  # the solver's own (`solver/settings.py`)
+    # A new Jacobian every step: reuse is slower on these members (docs/performance.md,
+    # "The Newton iteration"; `benchmarks/jacobian_reuse.py`).
+    "jacobian_reuse": 0,
 }
 
 # A config file's `[simulation]`: `API` but for the sweep's measured choices.

@@ -55,6 +55,8 @@ class SolverSettings:
       for stiff problems), faster and more accurate here than diffrax's default I-control
       (0/1): `benchmarks/engine_variants.py`.
     - `kappa`: the chord iteration's convergence constant (None: the solver's default).
+    - `jacobian_reuse`: a fused solver keeps each member's Jacobian for up to this many
+      steps (0: a new one every step; `fused.ReuseState`, docs/performance.md).
     """
 
     t1: float = API["t1"]
@@ -74,6 +76,7 @@ class SolverSettings:
     pcoeff: float = API["pcoeff"]
     icoeff: float = API["icoeff"]
     kappa: float | None = API["kappa"]
+    jacobian_reuse: int = API["jacobian_reuse"]
 
     def __post_init__(self):
         if self.solver not in SOLVER_NAMES:
@@ -106,6 +109,9 @@ class SolverSettings:
             raise InputError(f"adjoint must be 'recursive' or 'forward', got '{self.adjoint}'")
         if self.kappa is not None and not 0 < self.kappa < 1:
             raise InputError(f"kappa must lie in (0, 1), got {self.kappa}")
+        if self.jacobian_reuse < 0 or (self.jacobian_reuse and self.solver not in FUSED_SOLVERS):
+            raise InputError(f"jacobian_reuse must be >= 0, and 0 for {self.solver}, got "
+                             f"{self.jacobian_reuse}")
 
     def structure(self) -> Structure:
         """What a compiled solve depends on: part of every cache key."""
@@ -117,6 +123,7 @@ class SolverSettings:
             n_save=self.n_save,
             max_steps=self.max_steps,
             n_gates=len(self.gates),
+            jacobian_reuse=self.jacobian_reuse,
         )
 
     def numbers(self) -> Numbers:
@@ -151,6 +158,7 @@ class Structure:
     n_save: int
     max_steps: int
     n_gates: int
+    jacobian_reuse: int = 0
 
 
 class Numbers(NamedTuple):
