@@ -51,8 +51,9 @@ def configs(root: Path, members: int, times: int, saved: int, sensitivity: bool)
 
 def run(config: Path, out: Path) -> dict:
     start = time.perf_counter()
-    done = subprocess.run([LUGRE_JAX, "sweep", str(config), "--out", str(out), "--no-plots",
-                           "--no-progress", "--replace"], capture_output=True, text=True)  # fmt: skip
+    command = [LUGRE_JAX, "sweep", str(config), "--out", str(out), "--no-plots",
+               "--no-progress", "--replace"]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True)
     wall = time.perf_counter() - start
     if done.returncode != 0:
         raise RuntimeError(f"{config.name}: {done.stderr}")

@@ -48,8 +48,7 @@ def __dir__():
 if TYPE_CHECKING:
     from .model.params import PARAM_NAMES, ParameterError, Params
     from .model.steady import SteadyState, steady_state
-    from .sweep.results import open_trajectories
     from .solver.member import SimulationResult, run_member, simulate
     from .solver.settings import SolverSettings
     from .solver.status import Status
-    from .sweep.results import load
+    from .sweep.results import load, open_trajectories

@@ -12,6 +12,7 @@ from lugre_jax.sweep import ConfigError, members
 from lugre_jax.sweep import config as config_mod
 from lugre_jax.sweep.config import parse_config
 from lugre_jax.sweep.engine import session_spec
+from lugre_jax.sweep.trajectories import OUTPUT_KEYS
 
 BASE = {
     "sweep": {"method": "sobol", "n": 8, "seed": 0},
@@ -28,7 +29,7 @@ def effect(raw: dict):
     except ConfigError as exc:
         return ("refused", exc.key)
     return (session_spec(config), config.execution.workers, config.execution.order,
-            config.execution.retry_max_steps, config.spec, config.sensitivity,
+            config.execution.retry_max_steps, config.spec, config.sensitivity, config.output,
             table.to_numpy().tobytes(), tuple(table.columns))  # fmt: skip
 
 
@@ -84,6 +85,19 @@ EDITS = {
     ("sensitivity", "global"): (edited(("sensitivity", "metrics"), ["v_plateau"]),
                                 edited(("sensitivity", "global"), "sobol")),
 }
+WITH_OUTPUT = edited(("output", "times"), [0.1, 0.2])
+WITH_BOTH = edited(("sensitivity", "metrics"), ["v_plateau"], WITH_OUTPUT)
+EDITS.update({
+    ("output", "times"): (WITH_OUTPUT, edited(("output", "times"), [0.1, 0.3], WITH_OUTPUT)),
+    ("output", "trajectories"): (WITH_OUTPUT, edited(("output", "trajectories"), 2,
+                                                     WITH_OUTPUT)),
+    ("output", "variables"): (WITH_OUTPUT, edited(("output", "variables"), ["v"], WITH_OUTPUT)),
+    ("output", "sensitivities"): (WITH_BOTH, edited(("output", "sensitivities"), True,
+                                                    WITH_BOTH)),
+    ("output", "seed"): (edited(("output", "trajectories"), 2, WITH_OUTPUT),
+                         edited(("output", "seed"), 1,
+                                edited(("output", "trajectories"), 2, WITH_OUTPUT))),
+})
 SIMULATION = {"t1": 1.0, "rtol": 1e-7, "atol": 1e-7, "solver": "FusedKvaerno5",
               "max_steps": 4000, "gates": [[0.06, 0.12]], "n_save": 11, "dt_max": 0.01,
               "stop_fraction": 0.9, "friction": "dahl"}  # fmt: skip
@@ -96,7 +110,7 @@ def test_every_documented_sweep_key_is_walked():
         "sweep": config_mod._SWEEP_KEYS, "params": config_mod._PARAM_KEYS,
         "simulation": config_mod._SIMULATION_KEYS, "execution": config_mod._EXECUTION_KEYS,
         "sensitivity": config_mod._SENSITIVITY_KEYS, "correlation": ("pairs",),
-        "spec": ("low", "high"), "base": ("*",),
+        "spec": ("low", "high"), "base": ("*",), "output": OUTPUT_KEYS,
     }  # fmt: skip
     walked = {(table, key) for table, key in EDITS}
     assert walked == {(t, k) for t, keys in documented.items() for k in keys}

@@ -373,14 +373,19 @@ def test_member_that_kills_every_worker_fails_alone(config, reference, tmp_path)
 
 
 def test_workers_set_up_wrongly_are_named(config, tmp_path, capsys):
-    """A bare `dask worker` (no preload, two threads) is named with what it lacks, on
-    stderr and in run.json; the sweep still runs."""
+    """A bare `dask worker` (two threads, no lugre-jax preload) that imported JAX and
+    equinox before the sweep's set-up could set their environment (here: a preload of its
+    own) is named with what it lacks, on stderr and in run.json; the sweep still runs. (A
+    bare worker that has not imported them is set up by the sweep's plugin: only its
+    threads are named.)"""
     from lugre_jax import cli
 
+    early = tmp_path / "imports_jax_early.py"
+    early.write_text("import equinox  # noqa: F401\nimport jax  # noqa: F401\n")
     with processes(tmp_path) as procs:
         address = procs.scheduler()
         procs._spawn("bare", ["worker", address, "--nthreads", "2", "--no-nanny", "--host",
-                              "127.0.0.1", "--no-dashboard"],
+                              "127.0.0.1", "--no-dashboard", "--preload", str(early)],
                      unset=("EQX_ON_ERROR", "XLA_FLAGS"))  # fmt: skip
         wait_for_workers(address, 1)
         path = tmp_path / "c.toml"

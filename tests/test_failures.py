@@ -121,7 +121,7 @@ def config(tmp_path_factory):
 @pytest.fixture(scope="module")
 def reference(config, tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "out"
-    return run_sweep(config, out, executor=InProcess(), progress=False, plots=False).table
+    return run_sweep(config, out, executor=InProcess(), progress=False).table
 
 
 def test_a_member_whose_solve_always_raises_fails_alone(config, reference, tmp_path,
@@ -129,8 +129,7 @@ def test_a_member_whose_solve_always_raises_fails_alone(config, reference, tmp_p
     """In this process: the member's row is solver_failed and NaN, every other row is the
     same, to the bit, as in a sweep without the failure."""
     monkeypatch.setenv(faults.RAISE_ON_MEMBER, "5")
-    table = run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False,
-                      plots=False).table  # fmt: skip
+    table = run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False).table
     assert list(table["member"]) == list(range(24))
     assert table.loc[5, "status"] == "solver_failed" and np.isnan(table.loc[5, "v_plateau"])
     pd.testing.assert_frame_equal(table.drop(index=5), reference.drop(index=5),
@@ -140,8 +139,7 @@ def test_a_member_whose_solve_always_raises_fails_alone(config, reference, tmp_p
 def test_a_solve_that_raises_once_loses_nothing(config, reference, tmp_path, monkeypatch):
     marker = tmp_path / "raised"
     monkeypatch.setenv(faults.RAISE_ON_MEMBER, f"0:{marker}")
-    table = run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False,
-                      plots=False).table  # fmt: skip
+    table = run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False).table
     assert marker.exists(), "no solve raised: nothing was tested"
     pd.testing.assert_frame_equal(table, reference, check_exact=True)
 
@@ -153,5 +151,5 @@ def test_no_fault_is_looked_for_unless_asked(config, tmp_path, monkeypatch):
     monkeypatch.delenv(faults.KILL_ON_MEMBER, raising=False)
     calls = []
     monkeypatch.setattr(faults, "doom", calls.append)
-    run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False, plots=False)
+    run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False)
     assert calls == []

@@ -21,7 +21,8 @@ import lugre_jax as lj
 from lugre_jax import cli
 from lugre_jax.model.params import Params
 from lugre_jax.model.reference import solve_reference
-from lugre_jax.sweep import load_config, run_sweep
+from lugre_jax.studies.sweep_outputs import run_sweep
+from lugre_jax.sweep import load_config
 from lugre_jax.sweep.executors import InProcess
 
 T1 = 2.0

@@ -92,12 +92,9 @@ def _event_root_jvp(primals, tangents):
     return s, jnp.where((s > 0) & (s < 1), -metrics_mod.safe_div(d_value, slope), 0.0)
 
 
-def _write_window(grid, start, values, ok):
-    """`grid` (rows, columns) with `values` (rows, k) written at columns start… where `ok`."""
-    rows, k = values.shape
-    corner = (jnp.zeros((), start.dtype), start)
-    old = jax.lax.dynamic_slice(grid, corner, (rows, k))
-    return jax.lax.dynamic_update_slice(grid, jnp.where(ok, values, old), corner)
+def _write_window(grid, start, values):
+    """`grid` (rows, columns) with `values` (rows, k) written at columns start…start+k."""
+    return jax.lax.dynamic_update_slice(grid, values, (jnp.zeros((), start.dtype), start))
 
 
 def settle_time_of_history(history_t, history_v, accepted, t_end, v_end):
@@ -323,9 +320,10 @@ def build(layout: Layout):
         coefficients = pending[saveat_mod.PENDING - 4 * len(saveat_mod.STATES):]
         coefficients = coefficients.reshape(len(saveat_mod.STATES), 4, 1, width)
         values = _interpolant(s, *(coefficients[:, j] for j in range(4)))  # (4, k, W)
-        # Each slot writes one window of k grid times at its cursor (the grid has k spare
-        # columns, so a window never needs clamping): 1 scatter index per slot, not k × 4.
-        grid = jax.vmap(_write_window)(grid, cursor, jnp.moveaxis(values, -1, 0), ok.T)
+        # Each slot writes a window of k grid times at its cursor (the grid has k spare
+        # columns, so a window never needs clamping): one scatter index per slot. Its
+        # columns past the times reached (not `ok`) are past the new cursor: read by no one.
+        grid = jax.vmap(_write_window)(grid, cursor, jnp.moveaxis(values, -1, 0))
         cursor = (cursor + jnp.sum(ok, axis=0)).astype(jnp.int32)
         return {"pending": pending, "cursor": cursor, "grid": grid}
 
@@ -371,10 +369,18 @@ def build(layout: Layout):
         out["num_steps"] = counts[STEPS]
         return jnp.stack([jnp.asarray(out[name], dtype=jnp.float64) for name in out])
 
-    def trajectory_lanes(slots: Slots, index, delta):
-        """The saved variables on the grid of the members in the slots `index`."""
+    def trajectory_lanes(slots: Slots, index, delta, times):
+        """The saved variables on the grid of the members in the slots `index`: the grid's
+        times at or before 0 at rest, those the member reached as evaluated, the others NaN
+        (its run ended first). A slot's grid is not cleared when a member is loaded: the
+        columns at and past its cursor are whatever an earlier member left there."""
         p = _params(slots.params[:, index], delta)
-        ys = tuple(jnp.moveaxis(slots.grid[index, :, : saveat.n_times], 0, -1))  # (G, lanes)
+        columns = jnp.arange(saveat.n_times)
+        reached = columns[None, :] < slots.cursor[index, None]  # (lanes, G)
+        at_rest = (times <= 0.0)[None, :]
+        grid = slots.grid[index, :, : saveat.n_times]  # (lanes, 4, G)
+        grid = jnp.where(at_rest[:, None], 0.0, jnp.where(reached[:, None], grid, jnp.nan))
+        ys = tuple(jnp.moveaxis(grid, 0, -1))  # each (G, lanes)
         lane_p = jax.tree.map(lambda a: a[None], p)  # broadcast along the grid
         signals = metrics_mod.signals(ys, lane_p, model)
         return jnp.stack([signals[name] for name in saveat.variables])
@@ -392,7 +398,7 @@ def build(layout: Layout):
         freed = jnp.zeros(width, bool).at[index].max(valid)
         if saveat is not None:
             finished = finished._replace(trajectories=finished.trajectories.at[
-                :, :, position].set(trajectory_lanes(slots, index, delta), mode="drop"))
+                :, :, position].set(trajectory_lanes(slots, index, delta, times), mode="drop"))
         finished = finished._replace(
             values=finished.values.at[:, position].set(values, mode="drop"),
             member=finished.member.at[position].set(slots.member[index], mode="drop"),
@@ -434,14 +440,14 @@ def build(layout: Layout):
     fresh_pending[saveat_mod.T1] = 1.0  # a pending step [0, 1] ending at 0: rest, y0 = 0
 
     def fresh_saved(slots: Slots, take, times):
-        """The trajectory fields of newly loaded slots: at rest, the grid's times at 0 set
-        (to the rest state, 0), the rest NaN until reached."""
-        at_rest = times <= 0.0
-        spare = jnp.zeros(saveat.per_iteration, bool)
-        start = jnp.where(jnp.concatenate([at_rest, spare]), 0.0, jnp.nan)
+        """The trajectory fields of newly loaded slots: a pending step at rest, the cursor
+        past the grid's times at or before 0. The grid itself is left as it is (rewriting a
+        slot's whole grid at every load was a large part of saving's cost):
+        `trajectory_lanes` reads only the columns before the cursor."""
+        at_rest = jnp.sum(times <= 0.0).astype(jnp.int32)
         return {"pending": jnp.where(take, fresh_pending, slots.pending),
-                "cursor": jnp.where(take, jnp.sum(at_rest), slots.cursor).astype(jnp.int32),
-                "grid": jnp.where(take[:, None, None], start, slots.grid)}  # fmt: skip
+                "cursor": jnp.where(take, at_rest, slots.cursor).astype(jnp.int32),
+                "grid": slots.grid}
 
     def run(slots: Slots, queue: Queue, numbers: Numbers, drain, times=None, delta=None,
             values=None, trajectories=None):  # fmt: skip

@@ -128,7 +128,7 @@ class Slots(NamedTuple):
     # the next grid time to evaluate, and the states (x, v, z, p2) at the grid times.
     pending: jax.Array | None = None  # (PENDING, W) float64
     cursor: jax.Array | None = None  # (W,) int32
-    grid: jax.Array | None = None  # (W, 4, G + per_iteration) float64, NaN where not reached
+    grid: jax.Array | None = None  # (W, 4, G + per_iteration) float64: valid before cursor
 
 
 class Queue(NamedTuple):

@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from .. import plots
+from ..errors import InputError
 from ..model.names import ALL_NAMES, is_metric, unit_for_people
 from ..sweep.results import load
 from ..uq.summary import quantile
@@ -26,7 +27,7 @@ REPLICATES = 1000
 QUANTILES = {"p05": 0.05, "p50": 0.50, "p95": 0.95}
 
 
-class CompareError(ValueError):
+class CompareError(InputError):
     """Two sweeps that cannot be compared (one line, exit 2 in the CLI)."""
 
 

@@ -1,6 +1,6 @@
 """What a sweep writes beyond its table, summary and run.json: the figure of its members
-(`plots/sweep.png`), the fan charts of its saved trajectories (`studies/fan_charts.py`) and, where `[sensitivity] global` asks, its global indices
-(`global_sensitivity.json`).
+(`plots/sweep.png`), the fan charts of its saved trajectories (`studies/fan_charts.py`)
+and, where `[sensitivity] global` asks, its global indices (`global_sensitivity.json`).
 
 The engine (`sweep/engine.py`) solves and assembles; it takes this as its `finish`, which
 runs before run.json is written, so a sweep whose figure could not be written is finished

@@ -31,12 +31,13 @@ from typing import Any
 
 import numpy as np
 
-from ..solver.saveat import VARIABLES
 from ..config_io import ConfigError, check_keys, number
+from ..solver.saveat import VARIABLES
 
 OUTPUT_KEYS = ("times", "trajectories", "variables", "sensitivities", "seed")
 TIME_KEYS = ("start", "stop", "step")
 DEFAULT_VARIABLES = ("x", "v", "p2", "F")
+DEFAULT_TRAJECTORIES = 100  # at most: a smaller sweep saves every member
 MAX_TIMES = 100_000
 MEMBERS_KEY = b"lugre_jax.members"  # parquet footer metadata: the file's members, in order
 TIMES_KEY = b"lugre_jax.times"
@@ -54,6 +55,9 @@ class Output:
     variables: tuple[str, ...]
     sensitivities: bool = False
     seed: int = 0
+    # The default count is "up to 100": a sweep of fewer members saves them all, where a
+    # count the user wrote that the sweep cannot meet is refused.
+    at_most: bool = False
 
     def resolved(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
@@ -68,6 +72,8 @@ class Output:
         if self.trajectories == "all":
             return None
         if isinstance(self.trajectories, int):
+            if self.trajectories >= members and self.at_most:
+                return None
             if self.trajectories > members:
                 raise ConfigError(path, "output.trajectories", f"{self.trajectories} "
                                   f"trajectories asked for, but the sweep has {members} "
@@ -108,7 +114,7 @@ def parse_output(path, table: Any, t1: float, sensitivity, seed: int) -> Output:
     if sensitivities and sensitivity is None:
         raise ConfigError(path, "output.sensitivities", "needs a [sensitivity] table (its wrt "
                           "names the parameters)")  # fmt: skip
-    which = table.get("trajectories", 100)
+    which = table.get("trajectories", DEFAULT_TRAJECTORIES)
     if which == "all":
         pass
     elif isinstance(which, list):
@@ -123,7 +129,8 @@ def parse_output(path, table: Any, t1: float, sensitivity, seed: int) -> Output:
             raise ConfigError(path, "output.trajectories", f"must be at least 1, \"all\" or "
                               f"a list of member ids, got {which}")  # fmt: skip
     subset_seed = number(path, "output.seed", table.get("seed", seed), integer=True)
-    return Output(times, which, variables, sensitivities, int(subset_seed))
+    return Output(times, which, variables, sensitivities, int(subset_seed),
+                  at_most="trajectories" not in table)
 
 
 def _times(path, value: Any, t1: float) -> tuple[float, ...]:
