@@ -1,13 +1,15 @@
 """Peak memory of whole `lugre-jax sweep` processes against the size of the sweep.
 
     .venv/bin/python -m benchmarks.memory [--sizes 10000 100000 1000000] [--t1 0.05]
-        [--out results/bench/memory.json] [--quick]
+        [--out results/bench/memory.json] [--quick] [--trajectories 301]
 
 Per size N: a config of N four-parameter members (`lugre_jax.bench.members.write_config`,
 t1 = 0.05 s by default, so that the solve is cheap: what is measured is what the processes
 hold), run as `lugre-jax sweep CONFIG --out DIR --no-plots --no-progress` (the default
 local pool of 2 worker processes) into a fresh output directory. `--quick`: 2,000 and
-20,000 members.
+20,000 members. `--trajectories G`: each size twice, plain and with every member's
+trajectory saved (`[output]`: G grid times over [0, t1], x, v, p2 and F), and the ratios
+of the peaks (the target: each process within 1.2× of the plain sweep's).
 
 How: every 20 ms this script reads `VmHWM` from /proc/PID/status of the coordinator (the
 `lugre-jax sweep` process) and of every process descended from it (its worker processes,
@@ -37,6 +39,7 @@ import time
 from pathlib import Path
 
 from lugre_jax.bench.members import write_config
+from lugre_jax.sweep.provenance import cpu_model
 
 SIZES = (10_000, 100_000, 1_000_000)
 QUICK_SIZES = (2_000, 20_000)
@@ -68,10 +71,16 @@ def descendants(root: int) -> set[int]:
     return found
 
 
-def measure(n: int, t1: float, root: Path) -> dict:
-    """One sweep of `n` members: peaks (MB) per process, and run.json's figures."""
+def measure(n: int, t1: float, root: Path, trajectories: int = 0) -> dict:
+    """One sweep of `n` members: peaks (MB) per process, and run.json's figures;
+    `trajectories`: every member's saved on that many grid times."""
     config = write_config(root, n, t1=t1)
-    out = root / f"out-{n}"
+    if trajectories:
+        step = t1 / (trajectories - 1)
+        config.write_text(config.read_text() + (
+            f"\n[output]\ntimes = {{ start = 0.0, stop = {t1!r}, step = {step!r} }}\n"
+            'variables = ["x", "v", "p2", "F"]\ntrajectories = "all"\n'))  # fmt: skip
+    out = root / f"out-{n}-{trajectories}"
     command = [LUGRE_JAX, "sweep", str(config), "--out", str(out), "--no-plots",
                "--no-progress"]  # fmt: skip
     log = (root / f"sweep-{n}.log").open("w")
@@ -99,7 +108,7 @@ def measure(n: int, t1: float, root: Path) -> dict:
     run = json.loads((out / "run.json").read_text())
     coordinator = peaks.pop(proc.pid, 0) / 1024
     workers = sorted(kb / 1024 for kb in peaks.values())
-    return {"members": n, "coordinator_mb": coordinator,
+    return {"members": n, "trajectories": trajectories, "coordinator_mb": coordinator,
             "coordinator_until_workers_end_mb": (solve_kb or 0) / 1024, "workers_mb": workers,
             "sum_mb": coordinator + sum(workers),
             "largest_process_mb_wait4": usage.ru_maxrss / 1024, "wall_s": wall,
@@ -108,9 +117,10 @@ def measure(n: int, t1: float, root: Path) -> dict:
 
 
 def print_table(rows: list[dict]) -> None:
-    header = ("members", "coordinator MB", "(at solve end)", "workers MB", "sum MB",
+    header = ("members", "saved", "coordinator MB", "(at solve end)", "workers MB", "sum MB",
               "wait4 max MB", "members/s", "wall s", "results")  # fmt: skip
-    lines = [header] + [(f"{r['members']:,}", f"{r['coordinator_mb']:.0f}",
+    lines = [header] + [(f"{r['members']:,}", f"{r['trajectories'] or '-'}",
+                         f"{r['coordinator_mb']:.0f}",
                          f"{r['coordinator_until_workers_end_mb']:.0f}",
                          " + ".join(f"{w:.0f}" for w in r["workers_mb"]), f"{r['sum_mb']:.0f}",
                          f"{r['largest_process_mb_wait4']:.0f}", f"{r['members_per_s']:.0f}",
@@ -129,18 +139,28 @@ def main(argv=None) -> int:
     parser.add_argument("--t1", type=float, default=0.05)
     parser.add_argument("--quick", action="store_true", help="2,000 and 20,000 members")
     parser.add_argument("--out", metavar="FILE.json", help="write the rows as JSON")
+    parser.add_argument("--trajectories", type=int, default=0, metavar="G",
+                        help="also save every member's trajectory on G grid times")
     args = parser.parse_args(argv)
     sizes = QUICK_SIZES if args.quick else args.sizes
     rows = []
     with tempfile.TemporaryDirectory(prefix="lugre-memory-") as tmp:
         for n in sizes:
-            rows.append(measure(n, args.t1, Path(tmp)))
-            print(json.dumps(rows[-1]), flush=True)
+            for saved in (0, args.trajectories) if args.trajectories else (0,):
+                rows.append(measure(n, args.t1, Path(tmp), saved))
+                print(json.dumps(rows[-1]), flush=True)
     print_table(rows)
+    pairs = zip(rows[::2], rows[1::2], strict=True) if args.trajectories else ()
+    for plain, saved in pairs:
+        workers = [s / p for s, p in zip(saved["workers_mb"], plain["workers_mb"], strict=False)]
+        print(f"{plain['members']:,} members, {args.trajectories} times saved: coordinator "
+              f"{saved['coordinator_mb'] / plain['coordinator_mb']:.2f}× plain, workers "
+              + ", ".join(f"{w:.2f}×" for w in workers))  # fmt: skip
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        result = {"t1": args.t1, "rows": rows, "load_average": os.getloadavg()}
+        result = {"t1": args.t1, "trajectories": args.trajectories, "rows": rows,
+                  "cpu": cpu_model(), "cpus": os.cpu_count(), "load_average": os.getloadavg()}
         out.write_text(json.dumps(result, indent=1) + "\n")
     return 0
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -28,6 +27,7 @@ import time
 from pathlib import Path
 
 from lugre_jax.bench.members import config_text
+from lugre_jax.sweep.provenance import cpu_model
 
 LUGRE_JAX = str(Path(sys.executable).with_name("lugre-jax"))
 T1 = 2.0
@@ -93,7 +93,7 @@ def main(argv=None) -> int:
             "members": args.members, "times": args.times, "saved": args.saved,
             "sensitivity": args.sensitivity, "repeats": args.repeats, "walls_s": walls,
             "median_wall_s": medians, "ratio_to_plain": ratios,
-            "cpu": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+            "cpu": cpu_model(), "cpus": os.cpu_count(),
             "load_average_end": os.getloadavg(),
         }, indent=1) + "\n")  # fmt: skip
     return 0

@@ -262,10 +262,15 @@ class Session:
 
         saved = self.spec.output[3]
         keep = np.ones(len(ids), bool) if saved is None else np.isin(ids, saved)
-        (where,) = np.nonzero(keep)
-        # Indexed on the host (a view of the CPU buffer, copying only the saved columns):
-        # indexed on the device, each new count would be a new XLA computation to compile.
-        data = np.asarray(jax.device_get(finished.trajectories))[:, :, where]
+        # Indexed on the host (a view of the CPU buffer): indexed on the device, each new
+        # count would be a new XLA computation to compile. Where every member is kept the
+        # view is the data (no copy: a worker's peak memory, `benchmarks/memory.py`).
+        data = np.asarray(jax.device_get(finished.trajectories))
+        if keep.all():
+            data, where = data[:, :, : len(ids)], slice(None)
+        else:
+            (where,) = np.nonzero(keep)
+            data = data[:, :, where]
         out = {"member": ids[where]}
         for name, rows in zip(slots.trajectory_rows(self.layout), data, strict=True):
             out[name] = rows.T  # (members, times)

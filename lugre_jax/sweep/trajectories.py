@@ -165,8 +165,10 @@ def _times(path, value: Any, t1: float) -> tuple[float, ...]:
 
 # Bytes of saved trajectories a loop call may hold (its output buffer, `Finished`): a
 # sweep that saves them solves segments of at most as many members as fit, so that a
-# worker's memory does not grow with the grid (`benchmarks/memory.py` measures it).
-BUFFER_BYTES = 24 * 2**20
+# worker's memory does not grow with the grid. A worker holds about four copies of it at
+# its peak (XLA's loop, the host copy of the saved members, the pickled reply), so 8 MiB
+# keeps a worker within 1.2× of a plain sweep's (`benchmarks/memory.py --trajectories`).
+BUFFER_BYTES = 8 * 2**20
 
 
 def segment_limit(output: Output, wrt: int, width: int) -> int:
