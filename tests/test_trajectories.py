@@ -162,6 +162,24 @@ def test_no_output_table_changes_nothing(swept):
     assert plain.output is None and "output" not in plain.resolved()
 
 
+def test_a_saved_subset_equals_the_same_members_saved_with_all(swept, tmp_path):
+    """Saved members listed by id run in a loop of their own (`subset_width` slots), the
+    others in the plain loop: the same rows as the sweep that saves all, the trajectories
+    of exactly those members, equal to theirs there."""
+    result, ds, _ = swept
+    text = CONFIG.replace('trajectories = "all"', "trajectories = [1, 4]")
+    subset = run_sweep(load_config(write(tmp_path, text)), tmp_path / "out",
+                       executor=InProcess(), progress=False, plots=False)  # fmt: skip
+    columns = [c for c in result.table.columns if c != "num_steps"]
+    pd.testing.assert_frame_equal(subset.table[columns], result.table[columns],
+                                  check_exact=False, rtol=1e-9, atol=0.0)  # fmt: skip
+    saved = lj.open_trajectories(tmp_path / "out")
+    assert sorted(saved["member"].values.tolist()) == [1, 4]
+    for name in ("v", "p2", "d_v_d_m"):
+        np.testing.assert_allclose(saved[name].sel(member=[1, 4]).values,
+                                   ds[name].sel(member=[1, 4]).values, rtol=1e-9, atol=1e-15)
+
+
 BAD = {
     "a time past t1": ("times = { start = 0.0, stop = 3.0, step = 0.01 }", "[0, t1]"),
     "a step of zero": ("times = { start = 0.0, stop = 1.0, step = 0.0 }", "positive"),

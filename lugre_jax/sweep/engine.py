@@ -75,8 +75,10 @@ def session_spec(config: SweepConfig, *, retry: bool = False,
     if config.output is not None and trajectories_saved:
         out = config.output
         wrt = 0 if sens is None else len(sens.wrt)
-        segment = min(segment, trajectories.segment_limit(out, wrt, width))
         saved = out.saved(sampling.count(config), config.path)  # None: all
+        if saved is not None and ex.batching == "slots" and not retry:
+            width = trajectories.subset_width(len(saved), width)
+        segment = min(segment, trajectories.segment_limit(out, wrt, width))
         output = (out.times, out.variables, out.sensitivities,
                   None if saved is None else tuple(int(m) for m in saved))  # fmt: skip
     return SessionSpec(

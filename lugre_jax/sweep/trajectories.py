@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import defaults
 from ..config_io import ConfigError, check_keys, number
 from ..solver.saveat import VARIABLES
 
@@ -169,6 +170,15 @@ def _times(path, value: Any, t1: float) -> tuple[float, ...]:
 # its peak (XLA's loop, the host copy of the saved members, the pickled reply), so 8 MiB
 # keeps a worker within 1.2× of a plain sweep's (`benchmarks/memory.py --trajectories`).
 BUFFER_BYTES = 8 * 2**20
+
+
+def subset_width(saved: int, width: int) -> int:
+    """The slots of the loop that solves a saved subset: enough for the default pool's
+    share of it (a multiple of 32, at most `width`). A loop's iteration costs every slot
+    its work, filled or not, so 100 members in 256 slots drain at the cost of 256. It
+    depends on the subset alone, not on the workers, so a member's results do not."""
+    share = -(-saved // defaults.EXECUTION["workers"])
+    return min(width, max(32, -(-share // 32) * 32))
 
 
 def segment_limit(output: Output, wrt: int, width: int) -> int:
