@@ -6,6 +6,8 @@ module is imported only where the loop is traced (a worker loads the compiled lo
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -43,6 +45,22 @@ from .solver_state import SolverState
 from .status import Status
 
 _V, _P2 = 2, 4  # rows of v and p2 in a point
+
+
+class Attempt(NamedTuple):
+    """One attempted step of every slot (`advance`), rows × W."""
+
+    running: jax.Array  # the slots that stepped (busy, no grid times left to save)
+    keep: jax.Array  # accepted (and running)
+    t_prev: jax.Array  # the step's interval
+    t_next: jax.Array
+    t_prev_new: jax.Array  # the next step's interval, as diffeqsolve keeps it
+    t_next_new: jax.Array
+    inv: tuple  # the controller's two error norms
+    y1: tuple  # the scaled state at the step's end
+    state: tuple  # the solver's state before the step (its Jacobian refreshed) and after
+    state1: tuple
+    ends: jax.Array  # (x v z p2, y0 y1 k0 k1, W): the step's interpolant, physical
 
 
 def _params(matrix, delta: dict | None = None) -> Params:
@@ -182,15 +200,11 @@ def build(layout: Layout):
 
     attempt_all = jax.vmap(attempt, in_axes=(0, 0, 0, 0, 0, 0, None))
 
-    def step(slots: Slots, p: Params, numbers: Numbers, t1_floor, times) -> Slots:
-        """One attempted step in every busy slot, and the online update of its metrics.
-
-        Written for all slots at once (arrays of shape (W,) and (rows, W)): only diffrax's
-        step and controller are `vmap`-ed, so XLA sees plain elementwise code here.
-        """
-        t1 = numbers.t1
-        clock, counts = slots.clock, slots.counts
-        running = counts[PHASE] == RUNNING
+    def advance(slots: Slots, p: Params, numbers: Numbers, t1_floor, times) -> Attempt:
+        """diffrax's step and controller in every busy slot, and diffeqsolve's book-keeping
+        of the next interval (never past t1; within 100 ULP of it, onto it)."""
+        t1, clock = numbers.t1, slots.clock
+        running = slots.counts[PHASE] == RUNNING
         if saveat is not None:  # a slot whose last step has grid times left waits for them
             running = running & ~backlog(slots, times)
         t_prev, t_next = clock[T_PREV], clock[T_NEXT]
@@ -200,30 +214,38 @@ def build(layout: Layout):
             t_prev, t_next, tuple(clock[INV]), tuple(slots.state[:4]), state, p, numbers,
         )  # fmt: skip
         keep = keep & running
-        # diffeqsolve's book-keeping: never past t1; within 100 ULP of it, onto it.
         t_prev_new = jnp.minimum(t_prev_new, t1)
         clipped = jnp.where(keep, t1, t_prev_new + 0.5 * (t1 - t_prev_new))
         t_next_new = jnp.where(t_next_new > t1_floor, clipped, t_next_new)
-        ends = jnp.stack([jnp.stack(e) for e in ends])  # (x v z p2, y0 y1 k0 k1, W)
+        ends = jnp.stack([jnp.stack(e) for e in ends])
+        return Attempt(running, keep, t_prev, t_next, t_prev_new, t_next_new, inv, y1, state,
+                       state1, ends)  # fmt: skip
 
-        # The end of the stroke on this step: the root of x(t) − limit on the interpolant.
+    def accepted_point(a: Attempt, p: Params, numbers: Numbers):
+        """(crossed, t_event, point): where the step ends the stroke (the root of
+        x(t) − limit on the interpolant) and the accepted point (t, x, v, z, p2) as one
+        (5, W) array: the event's, or the step's end."""
         limit = numbers.stop_fraction * cylinder.stroke(p)
-        x0, x1 = ends[0, 0], ends[0, 1]
-        crossed = keep & (x0 - limit <= 0) & (x1 - limit > 0)
+        x0, x1 = a.ends[0, 0], a.ends[0, 1]
+        crossed = a.keep & (x0 - limit <= 0) & (x1 - limit > 0)
         # The root find only in iterations where some slot's stroke ends (a conditional on
         # the whole batch, so XLA skips it; its operands are a few rows, not the buffers).
         s = jax.lax.cond(jnp.any(crossed), lambda e, lim: _event_root(*e, lim),
-                         lambda e, lim: jnp.ones_like(lim), ends[0], limit)  # fmt: skip
-        t_event = t_prev + s * (t_next - t_prev)
-        y_point = jnp.where(crossed, _interpolant(s, *(ends[:, j] for j in range(4))),
-                            ends[:, 1])  # fmt: skip
-        t_point = jnp.where(crossed, t_event, t_next)
+                         lambda e, lim: jnp.ones_like(lim), a.ends[0], limit)  # fmt: skip
+        t_event = a.t_prev + s * (a.t_next - a.t_prev)
+        y_point = jnp.where(crossed, _interpolant(s, *(a.ends[:, j] for j in range(4))),
+                            a.ends[:, 1])  # fmt: skip
+        t_point = jnp.where(crossed, t_event, a.t_next)
         # Materialized once: XLA would otherwise fuse the root find into each consumer
         # below and repeat it for every element of theirs (measured: 2× a step's cost).
         point = jax.lax.optimization_barrier(jnp.concatenate([t_point[None], y_point]))
-        t_point, y_point = point[0], point[1:]
+        return crossed, t_event, point
 
-        # Online metrics, on the accepted point.
+    def online_metrics(slots: Slots, keep, point, t_point, y_point, numbers: Numbers):
+        """The tracks and flags (by row block name) updated on the accepted point (`point`,
+        and its t and (x, v, z, p2)): the running maxima of v and p2 with their neighbours,
+        the gate brackets, the tail's extremes, non-finite values; and the point's v. The
+        status is `step`'s."""
         last, tr, fl = slots.last, slots.tracks, slots.flags
         new_tracks, new_flags = {}, {}
         for tag, c in (("v", _V), ("p", _P2)):
@@ -243,27 +265,43 @@ def build(layout: Layout):
         new_tracks["gates"] = jnp.where(first[:, None], bracket, gates).reshape(-1, width)
         new_flags["crossed"] = jnp.where(first, 1.0, crossed_gate)
         v_point = y_point[1]
-        tail = keep & (t_point >= metrics_mod.SETTLED_TAIL * t1)
+        tail = keep & (t_point >= metrics_mod.SETTLED_TAIL * numbers.t1)
         tail_max, tail_min = fl[flags["tail_max"]][0], fl[flags["tail_min"]][0]
         new_flags["tail_max"] = jnp.where(tail, jnp.maximum(tail_max, v_point), tail_max)
         new_flags["tail_min"] = jnp.where(tail, jnp.minimum(tail_min, v_point), tail_min)
         finite = jnp.all(jnp.isfinite(point), axis=0)
-        nonfinite = jnp.where(keep & ~finite, 1.0, fl[flags["nonfinite"]][0])
-        new_flags["nonfinite"] = nonfinite
+        new_flags["nonfinite"] = jnp.where(keep & ~finite, 1.0, fl[flags["nonfinite"]][0])
+        return new_tracks, new_flags, v_point
+
+    def step(slots: Slots, p: Params, numbers: Numbers, t1_floor, times) -> Slots:
+        """One attempted step in every busy slot (`advance`), its accepted point
+        (`accepted_point`), the online update of its metrics (`online_metrics`), how the
+        member ends, and the history and saved grid.
+
+        Written for all slots at once (arrays of shape (W,) and (rows, W)): only diffrax's
+        step and controller are `vmap`-ed, so XLA sees plain elementwise code here.
+        """
+        t1, clock, counts = numbers.t1, slots.clock, slots.counts
+        a = advance(slots, p, numbers, t1_floor, times)
+        running, keep, t_prev, t_next = a.running, a.keep, a.t_prev, a.t_next
+        crossed, t_event, point = accepted_point(a, p, numbers)
+        t_point, y_point = point[0], point[1:]
+        new_tracks, new_flags, v_point = online_metrics(slots, keep, point, t_point, y_point,
+                                                        numbers)  # fmt: skip
 
         steps = counts[STEPS] + running
         accepted = counts[ACCEPTED] + keep
-        t_prev_new = jnp.where(crossed, t_event, t_prev_new)
+        t_prev_new = jnp.where(crossed, t_event, a.t_prev_new)
         done_ok = running & (t_prev_new >= t1)
         done_budget = running & ~done_ok & ~crossed & (steps >= max_steps)
         status = jnp.select(
-            [crossed, done_budget, nonfinite > 0],
+            [crossed, done_budget, new_flags["nonfinite"] > 0],
             [Status.END_OF_STROKE, Status.MAX_STEPS, Status.NONFINITE],
             default=Status.OK,
         )
         ending = crossed | done_ok | done_budget
         new_flags["status"] = jnp.where(ending, status.astype(jnp.float64),
-                                        fl[flags["status"]][0])  # fmt: skip
+                                        slots.flags[flags["status"]][0])  # fmt: skip
         if not track_tangents:
             new_tracks = jax.lax.stop_gradient(new_tracks)
         # The point's column in the history (max_steps: none, dropped by the scatter).
@@ -276,16 +314,17 @@ def build(layout: Layout):
         # (the tail's extremes for `settled`, the status) have no derivatives. Otherwise
         # the event time's tangent would flow into every later step size of the slot.
         new_clock = jnp.concatenate([jnp.stack([jnp.where(running, t_prev_new, t_prev),
-                                                jnp.where(running, t_next_new, t_next)]),
-                                     jnp.where(running, jnp.stack(inv), clock[INV])])  # fmt: skip
+                                                jnp.where(running, a.t_next_new, t_next)]),
+                                     jnp.where(running, jnp.stack(a.inv), clock[INV])])  # fmt: skip
         new_flags = jnp.concatenate([jnp.atleast_2d(new_flags[name]) for name in flags.rows])
         phase = jnp.where(ending, DONE, counts[PHASE])
         saved = {}
         if saveat is not None:
             bounds = jax.lax.stop_gradient(jnp.stack([t_prev, t_next, t_point]))
-            step_rows = jnp.concatenate([bounds, ends.reshape(-1, width)])
+            step_rows = jnp.concatenate([bounds, a.ends.reshape(-1, width)])
             pending = jnp.where(keep, step_rows, slots.pending)
             saved = save_grid(pending, slots.cursor, slots.grid, phase != IDLE, times)
+        y1, state, state1 = a.y1, a.state, a.state1
         return Slots(
             params=slots.params,
             clock=jax.lax.stop_gradient(new_clock),
@@ -293,7 +332,7 @@ def build(layout: Layout):
             else jnp.concatenate([jnp.where(keep, jnp.stack(y1), slots.state[:4]),
                                   solver_state.merge(keep, running, jnp.stack(state1),
                                                      jnp.stack(state))]),  # fmt: skip
-            last=jnp.where(keep, point, last),
+            last=jnp.where(keep, point, slots.last),
             tracks=jnp.concatenate([new_tracks[name] for name in tracks.rows]),
             flags=jax.lax.stop_gradient(new_flags),
             counts=jnp.stack([phase, steps, accepted]).astype(jnp.int32),
