@@ -38,7 +38,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from lugre_jax.bench.members import write_config
+from lugre_jax.bench.members import output_text, write_config
 from lugre_jax.sweep.provenance import cpu_model
 
 SIZES = (10_000, 100_000, 1_000_000)
@@ -76,10 +76,7 @@ def measure(n: int, t1: float, root: Path, trajectories: int = 0) -> dict:
     `trajectories`: every member's saved on that many grid times."""
     config = write_config(root, n, t1=t1)
     if trajectories:
-        step = t1 / (trajectories - 1)
-        config.write_text(config.read_text() + (
-            f"\n[output]\ntimes = {{ start = 0.0, stop = {t1!r}, step = {step!r} }}\n"
-            'variables = ["x", "v", "p2", "F"]\ntrajectories = "all"\n'))  # fmt: skip
+        config.write_text(config.read_text() + output_text(t1, trajectories, "all"))
     out = root / f"out-{n}-{trajectories}"
     command = [LUGRE_JAX, "sweep", str(config), "--out", str(out), "--no-plots",
                "--no-progress"]  # fmt: skip

@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from lugre_jax.bench.members import config_text
+from lugre_jax.bench.members import config_text, output_text
 from lugre_jax.sweep.provenance import cpu_model
 
 LUGRE_JAX = str(Path(sys.executable).with_name("lugre-jax"))
@@ -35,13 +35,9 @@ T1 = 2.0
 
 def configs(root: Path, members: int, times: int, saved: int, sensitivity: bool) -> dict:
     base = config_text(members, sensitivity=sensitivity, t1=T1)
-    step = T1 / (times - 1)
-    output = ("\n[output]\ntimes = {{ start = 0.0, stop = {t1}, step = {step!r} }}\n"
-              'variables = ["x", "v", "p2", "F"]\ntrajectories = {which}\n'
-              f"sensitivities = {'true' if sensitivity else 'false'}\n")  # fmt: skip
     texts = {"plain": base,
-             f"saved_{saved}": base + output.format(t1=T1, step=step, which=saved),
-             "saved_all": base + output.format(t1=T1, step=step, which='"all"')}  # fmt: skip
+             f"saved_{saved}": base + output_text(T1, times, saved, sensitivity),
+             "saved_all": base + output_text(T1, times, "all", sensitivity)}  # fmt: skip
     paths = {}
     for name, text in texts.items():
         paths[name] = root / f"{name}.toml"

@@ -72,3 +72,7 @@ EXECUTION: dict[str, Any] = {
 # `[sweep]` and `[sensitivity]`.
 SWEEP: dict[str, Any] = {"method": "sobol", "seed": 0}
 SENSITIVITY: dict[str, Any] = {"metrics": ("v_plateau",)}
+
+# `[output]` (`sweep/trajectories.py`): which members' trajectories are saved when the table
+# does not say (at most this many: a smaller sweep saves every member), and of what.
+OUTPUT: dict[str, Any] = {"trajectories": 100, "variables": ("x", "v", "p2", "F")}

@@ -38,6 +38,16 @@ def config_text(n: int, *, sensitivity: bool = False, t1: float = T1, method: st
     return "\n".join(lines).replace("'", '"') + "\n"
 
 
+def output_text(t1: float, times: int, which: int | str, sensitivities: bool = False) -> str:
+    """An `[output]` table: x, v, p2 and F of `which` members ("all" or a count) on a grid
+    of `times` points over [0, t1]."""
+    which = f'"{which}"' if isinstance(which, str) else which
+    return ("\n[output]\n"
+            f"times = {{ start = 0.0, stop = {t1!r}, step = {t1 / (times - 1)!r} }}\n"
+            f'variables = ["x", "v", "p2", "F"]\ntrajectories = {which}\n'
+            f"sensitivities = {'true' if sensitivities else 'false'}\n")  # fmt: skip
+
+
 def write_config(directory: Path, n: int, name: str | None = None, **options) -> Path:
     """`config_text(n, **options)` as DIRECTORY/NAME.toml (by default named by its size)."""
     name = name or f"sweep-{n}{'-sens' if options.get('sensitivity') else ''}"

@@ -37,8 +37,6 @@ from ..solver.saveat import VARIABLES
 
 OUTPUT_KEYS = ("times", "trajectories", "variables", "sensitivities", "seed")
 TIME_KEYS = ("start", "stop", "step")
-DEFAULT_VARIABLES = ("x", "v", "p2", "F")
-DEFAULT_TRAJECTORIES = 100  # at most: a smaller sweep saves every member
 MAX_TIMES = 100_000
 MEMBERS_KEY = b"lugre_jax.members"  # parquet footer metadata: the file's members, in order
 TIMES_KEY = b"lugre_jax.times"
@@ -97,7 +95,7 @@ def parse_output(path, table: Any, t1: float, sensitivity, seed: int) -> Output:
         raise ConfigError(path, "output.times", "[output] needs times: "
                           "{ start = 0.0, stop = 2.0, step = 0.005 } or a list")  # fmt: skip
     times = _times(path, table["times"], t1)
-    variables = table.get("variables", list(DEFAULT_VARIABLES))
+    variables = table.get("variables", list(defaults.OUTPUT["variables"]))
     if not isinstance(variables, list) or not variables:
         raise ConfigError(path, "output.variables", f"must be a list of {', '.join(VARIABLES)}")
     for name in variables:
@@ -115,7 +113,7 @@ def parse_output(path, table: Any, t1: float, sensitivity, seed: int) -> Output:
     if sensitivities and sensitivity is None:
         raise ConfigError(path, "output.sensitivities", "needs a [sensitivity] table (its wrt "
                           "names the parameters)")  # fmt: skip
-    which = table.get("trajectories", DEFAULT_TRAJECTORIES)
+    which = table.get("trajectories", defaults.OUTPUT["trajectories"])
     if which == "all":
         pass
     elif isinstance(which, list):
