@@ -2,12 +2,14 @@
 coverage of its credible intervals on synthetic data.
 
     .venv/bin/python -m benchmarks.bayes [--config sweeps/bayes_paper.toml]
-        [--chains 4 --warmup 500 --draws 1000] [--walkers 16] [--out FILE.json]
+        [--chains 4 --warmup 500 --draws 1000] [--walkers 16] [--workers N] [--out FILE.json]
     .venv/bin/python -m benchmarks.bayes --coverage [--repeats 20] [--first-seed 0]
         [--chains 4 --warmup 200 --draws 300] [--out FILE.json]
 
 Speed (the default): the config's posterior sampled by NUTS (`studies.bayes.sample`:
-compile first, then the timed run), then the same log-density (its solve inlined, values
+compile first, then the timed run; the chains on `--workers` processes, by default one
+per core: the wall is the slowest process's, `processes_seconds` the whole parallel part),
+then the same log-density (its solve inlined, values
 only) by emcee's affine-invariant ensemble (`emcee` from the `bench` extra, vectorized: one
 batched solve of every walker per step) for as many likelihood evaluations as NUTS made
 gradient evaluations, timed after a compiling call. Reported per sampler: wall seconds,
@@ -58,7 +60,8 @@ gates = [[0.005, 0.02], [0.02, 0.035]]
 
 
 def _overrides(config, args):
-    return dataclasses.replace(config, chains=args.chains, warmup=args.warmup, draws=args.draws)
+    return dataclasses.replace(config, chains=args.chains, warmup=args.warmup, draws=args.draws,
+                               workers=args.workers)  # fmt: skip
 
 
 def speed(args) -> dict:
@@ -78,6 +81,9 @@ def speed(args) -> dict:
     nuts = {
         "wall_seconds": samples["sampling_seconds"],
         "compile_seconds": samples["compile_seconds"],
+        "workers": samples["workers"],
+        # With workers: the parallel part's wall, the processes' start-up and compiles in.
+        "processes_seconds": samples.get("processes_seconds"),
         "gradient_evaluations": samples["gradient_evaluations"],
         "member_solves": samples["member_solves"],
         "divergences": summary["divergences"],
@@ -94,7 +100,9 @@ def speed(args) -> dict:
     rng = np.random.default_rng(config.seed)
     starts = np.concatenate([bayes.initial_positions(config, rng)
                              for _ in range(-(-walkers // config.chains))])[:walkers]  # fmt: skip
+    start = time.perf_counter()
     batched(starts).block_until_ready()  # compile
+    compile_seconds = time.perf_counter() - start
     steps = max(nuts["gradient_evaluations"] // walkers, 2)
     sampler = emcee.EnsembleSampler(walkers, starts.shape[1],
                                     lambda z: np.asarray(batched(z)), vectorize=True)  # fmt: skip
@@ -106,6 +114,7 @@ def speed(args) -> dict:
     ess = float(az.ess(az.convert_to_dataset(theta), method="bulk")["x"])  # walkers as chains
     peer = {
         "wall_seconds": seconds,
+        "compile_seconds": compile_seconds,
         "likelihood_evaluations": steps * walkers,
         "walkers": walkers,
         "acceptance": float(np.mean(sampler.acceptance_fraction)),
@@ -181,12 +190,14 @@ def main(argv=None) -> None:
     parser.add_argument("--warmup", type=int)
     parser.add_argument("--draws", type=int)
     parser.add_argument("--walkers", type=int, default=16)
+    parser.add_argument("--workers", type=int, help="NUTS's processes ([design] workers; "
+                        "default: one per core, at most one per chain; 0: this process)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
     if args.warmup is None:
         args.warmup = 200 if args.coverage else 500
     if args.draws is None:
-        args.draws = 300 if args.coverage else 1000
+        args.draws = 1000
 
     from lugre_jax import runtime
 

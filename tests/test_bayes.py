@@ -5,6 +5,7 @@ Sized for CI: one config (two inferred parameters, two gate times, t1 = 1 s) com
 once and sampled once with 2 chains × (100 warmup + 100 draws). The 20-repeat coverage
 check of the issue is `benchmarks/bayes.py --coverage` (docs/sensitivities.md)."""
 
+import dataclasses
 import json
 
 import jax
@@ -13,7 +14,7 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
-from lugre_jax.studies import bayes
+from lugre_jax.studies import bayes, bayes_chains
 from lugre_jax.studies.design import load_design
 
 GATES = [[0.005, 0.02], [0.02, 0.035]]  # passed by 0.7 s
@@ -82,13 +83,14 @@ def test_log_density_gradient_matches_central_differences(study):
     value_and_grad = jax.jit(jax.vmap(jax.value_and_grad(logdensity)))
     values = jax.jit(jax.vmap(logdensity))
     rng = np.random.default_rng(3)
-    points = np.concatenate([bayes.initial_positions(config, rng) for _ in range(2)])
+    # 10 points (the issue's count), in batches of the chains' size.
+    points = np.concatenate([bayes.initial_positions(config, rng) for _ in range(5)])
     # A step of 1e-5 in u: its truncation error (h² f''') stays below 1e-8 of the
     # gradient. What differs is the solver's steps: autodiff holds them fixed, finite
     # differences see them move with θ; at the default rtol = 1e-6 that measured 3e-6 of
     # the gradient at most (and 3e-7 at 1e-8), under the 1e-5 the issue asks for.
     h = 1e-5
-    for batch in (points[:2], points[2:]):
+    for batch in points.reshape(5, 2, -1):
         density, grad = (np.asarray(x) for x in value_and_grad(batch))
         assert np.isfinite(density).all()
         for i in range(batch.shape[1]):
@@ -144,6 +146,31 @@ def test_bayes_design_writes_posterior_and_report(posterior):
         assert (out / "report" / name).stat().st_size > 0
 
 
+def test_chains_on_processes_draw_as_in_one(study, posterior):
+    """Chain groups in spawned processes draw what the same groups draw in this process:
+    two processes, each sampling chains 0-1 of the study (the `posterior` fixture's
+    program, from the compilation cache), joined, equal its draws bit for bit."""
+    _, config, _ = study
+    _, out = posterior
+    here = bayes._arviz().from_netcdf(str(out / "posterior.nc")).posterior
+    spread = bayes_chains.sample_in_processes(config, [[0, 1], [0, 1]])
+    assert spread["workers"] == 2 and spread["z"].shape == (4, 100, 2)
+    draws = bayes.draws_by_name(config, spread["z"])
+    for name in ("C", "Fc"):
+        np.testing.assert_array_equal(draws[name][:2], here[name].values)
+        np.testing.assert_array_equal(draws[name][2:], here[name].values)
+
+
+def test_chain_groups(study):
+    _, config, _ = study
+    four = dataclasses.replace(config, chains=4, workers=2)
+    assert bayes_chains.groups(4, bayes_chains.workers(four)) == [[0, 1], [2, 3]]
+    assert bayes_chains.workers(dataclasses.replace(config, chains=4, workers=8)) == 4
+    assert bayes_chains.groups(4, 0) == [[0, 1, 2, 3]]
+    assert bayes_chains.groups(5, 2) == [[0, 1, 2], [3, 4]]
+    assert bayes_chains.groups(2, 8) == [[0], [1]]
+
+
 def test_non_convergence_names_what_to_change(study):
     _, config, _ = study
     ok = {"posterior": {"C": {"r_hat": 1.004}}, "divergences": 0}
@@ -195,6 +222,10 @@ def test_trajectory_data_are_the_model_samples_interpolated(tmp_path):
             "design.infer.C.dist: unknown value 'lognorm'",
         ),
         (lambda t: t.replace("chains = 2", "chains = 0"), "design.chains: must be at least 1"),
+        (
+            lambda t: t.replace("chains = 2", "chains = 2\nworkers = -1"),
+            "design.workers: must be 0 (this process) or a number of processes, got -1",
+        ),
         (lambda t: t.replace("t_gate1 = { sd = 0.004 }\n", ""), "design.noise.t_gate1: is missing"),
         (
             lambda t: t.replace('data = "data.csv"', 'data = "trajectory.csv"'),

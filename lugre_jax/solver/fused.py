@@ -43,7 +43,8 @@ iteration changes, not the method: the residual is exact, so the stages converge
 same solutions and the tangents to the same derivatives. On the bench's members it is
 slower (docs/performance.md, "Jacobian reuse"): the Jacobian is a small part of a step
 here, and two chord iterations with a Jacobian of an earlier step often miss the
-convergence test, each miss a whole attempt more.
+convergence test, each miss a whole attempt more (a third iteration, measured, costs more
+than the Jacobian it spares).
 """
 
 from __future__ import annotations

@@ -58,7 +58,7 @@ TRAJECTORY_COLUMNS = ("x", "v")
 R_HAT_LIMIT = 1.01
 PREDICTIVE_DRAWS = 100  # posterior draws the predictive bands are solved for
 _DESIGN_KEYS = ("kind", "data", "chains", "warmup", "draws", "seed", "target_accept",
-                "max_tree_depth", "infer", "noise")  # fmt: skip
+                "max_tree_depth", "workers", "infer", "noise")  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,6 +117,7 @@ class BayesConfig:
     seed: int = 0
     target_accept: float = 0.8
     max_tree_depth: int = 10
+    workers: int | None = None  # processes for the chains; None: one per core (bayes_chains)
 
     @property
     def inferred(self) -> tuple[str, ...]:
@@ -155,6 +156,12 @@ def load(path: Path, raw: dict[str, Any]) -> BayesConfig:
             raise ConfigError(path, f"design.{key}", f"must be at least {low}, got "
                               f"{counts[key]}")  # fmt: skip
     seed = number(path, "design.seed", design.get("seed", 0), integer=True)
+    workers = design.get("workers")
+    if workers is not None:
+        workers = number(path, "design.workers", workers, integer=True)
+        if workers < 0:
+            raise ConfigError(path, "design.workers", f"must be 0 (this process) or a "
+                              f"number of processes, got {workers}")  # fmt: skip
     target_accept = number(path, "design.target_accept", design.get("target_accept", 0.8))
     if not 0 < target_accept < 1:
         raise ConfigError(path, "design.target_accept", f"must lie in (0, 1), got "
@@ -190,7 +197,7 @@ def load(path: Path, raw: dict[str, Any]) -> BayesConfig:
     return BayesConfig(
         path=str(path), kind="bayes", data_source=data, priors=priors, noise=noise,
         observations=observations, base=base, simulation=settings, seed=seed,
-        target_accept=target_accept, **counts,
+        target_accept=target_accept, workers=workers, **counts,
     )  # fmt: skip
 
 
@@ -692,15 +699,32 @@ def initial_inverse_mass(config: BayesConfig, solves: Solves, z0: np.ndarray) ->
 
 
 def sample(config: BayesConfig, solves: Solves | None = None) -> dict[str, Any]:
-    """Run the chains: warmup (per chain) and draws, every chain vmapped together.
+    """Run the chains: warmup (per chain) and draws. On `config.workers` processes
+    (`bayes_chains`: a group of chains each, vmapped together there), or here, every chain
+    vmapped together, when it is 0 or 1 or `solves` (compiled in this process) is given.
 
     **Returns:** the draws in z (chains, draws, dim), the sampler's statistics per draw,
     gradient evaluations, and the compile and sampling seconds.
     """
+    from . import bayes_chains
+
+    groups = bayes_chains.groups(config.chains, bayes_chains.workers(config))
+    if solves is not None or len(groups) == 1:
+        solves = Solves(config) if solves is None else solves
+        return {**sample_chains(config, range(config.chains), solves), "solves": solves,
+                "workers": 0}  # fmt: skip
+    return bayes_chains.sample_in_processes(config, groups)
+
+
+def sample_chains(config: BayesConfig, chains, solves: Solves) -> dict[str, Any]:
+    """Chains `chains` (indices into the config's `chains`) in this process, vmapped
+    together: each with the key and start it has among all the config's chains, so that
+    its draws do not depend on how the chains are grouped."""
     import blackjax
     import jax
     import jax.numpy as jnp
 
+    chains = np.asarray(chains, dtype=int)
     logdensity, solves = log_density(config, solves)
     warmup_steps, draws, depth = config.warmup, config.draws, config.max_tree_depth
 
@@ -723,9 +747,9 @@ def sample(config: BayesConfig, solves: Solves | None = None) -> dict[str, Any]:
         warm_steps = jnp.sum(warm_info.info.num_integration_steps)
         return trace, parameters["step_size"], warm_steps
 
-    keys = jax.random.split(jax.random.key(config.seed), config.chains)
+    keys = jax.random.split(jax.random.key(config.seed), config.chains)[chains]
     start = time.perf_counter()
-    z0 = initial_positions(config, np.random.default_rng(config.seed))
+    z0 = initial_positions(config, np.random.default_rng(config.seed))[chains]
     inverse_mass = jnp.asarray(initial_inverse_mass(config, solves, z0))
     z0 = jnp.asarray(z0)
     run = jax.jit(jax.vmap(one_chain))
@@ -738,7 +762,7 @@ def sample(config: BayesConfig, solves: Solves | None = None) -> dict[str, Any]:
     position, lp, divergent, steps, depth_used, accept, energy = jax.device_get(trace)
     # Each integration step is one gradient (a solve of every condition with its
     # tangents); the chains' initial states add one each.
-    gradients = int(np.sum(steps) + np.sum(warm_steps) + config.chains)
+    gradients = int(np.sum(steps) + np.sum(warm_steps) + len(chains))
     return {
         "z": np.asarray(position),
         "lp": np.asarray(lp),
@@ -754,7 +778,7 @@ def sample(config: BayesConfig, solves: Solves | None = None) -> dict[str, Any]:
         "member_solves": solves.calls - calls_before,
         "compile_seconds": compile_seconds,
         "sampling_seconds": seconds,
-        "solves": solves,
+        "batch": len(chains),  # the batch the solve is compiled for
     }
 
 
@@ -872,6 +896,9 @@ def run(config: BayesConfig, out_dir: str | Path, solves: Solves | None = None) 
         "member_solves": samples["member_solves"],
         "compile_seconds": samples["compile_seconds"],
         "sampling_seconds": samples["sampling_seconds"],
+        # Processes the chains ran on (0: this one), and their whole part of the wall.
+        "workers": samples["workers"],
+        "processes_seconds": samples.get("processes_seconds"),
         "observed_columns": list(config.observations.columns),
         "noise": {c: {k: v} for c, (k, v) in config.noise.items()},
     }
@@ -914,8 +941,10 @@ def predictive(config: BayesConfig, samples: dict[str, Any]) -> dict[str, np.nda
     d = len(config.priors)
     theta = np.stack([np.asarray(to_theta(p, pick[:, i])) for i, p in
                       enumerate(config.priors)], axis=1)  # fmt: skip
-    # In batches of the chains' size: the solve compiled for the sampler serves.
-    solves, batch = samples["solves"], config.chains
+    # In batches of the sampler's: the solve it compiled serves (loaded from the
+    # persistent cache here when the chains ran in other processes).
+    solves = samples.get("solves") or Solves(config)
+    batch = samples["batch"]
     padded = np.concatenate([theta, np.repeat(theta[-1:], -len(theta) % batch, axis=0)])
     values = np.concatenate([solves(padded[i:i + batch])[0]
                              for i in range(0, len(padded), batch)])[:len(theta)]  # fmt: skip
@@ -951,7 +980,8 @@ def _report(config, result, samples, bands, report_dir: Path) -> None:
         f"**Status: {result['status']}**, {result['divergences']} divergences, "
         f"{result['gradient_evaluations']} gradient evaluations, "
         f"{result['sampling_seconds']:.1f} s sampling + {result['compile_seconds']:.1f} s "
-        "compile.",
+        "compile" + (f", the chains on {result['workers']} processes." if result["workers"]
+                     else " (the chains in one process)."),
         "",
     ]
     lines += [f"- {p}" for p in result["problems"]]

@@ -1,0 +1,103 @@
+"""The chains of a Bayesian calibration on several processes, a group of chains each.
+
+A chain is a sequential loop of solves: one core's work. Vmapped together in one process
+the chains also wait for each other, since an iteration costs as many solves as its
+longest tree (`member_solves` against `gradient_evaluations` in design.json). So with
+`[design] workers = N` (default: one per core this process may use, at most one per
+chain) the chains are split into N groups of consecutive chains, each sampled in a
+process of its own by `bayes.sample_chains`, vmapped together there, and the draws are
+joined in chain order. Every chain has the key and the start it has among all the
+config's chains, wherever it runs, so a group draws the same in any process
+(tests/test_bayes.py). Another N groups the chains otherwise, and the batched solve's
+values change in the last bit with its width (other machine code), which NUTS turns into
+other draws of the same posterior: the same config and N give the same draws.
+
+The processes are spawned, not forked (JAX has started threads here), set up by
+`runtime.configure` with this process's compilation cache (so a group compiles what
+another group or an earlier run compiled only once), and they die with this process. As
+with any spawned process, a script that samples must do so under `if __name__ ==
+"__main__":` (the children import the script's main module).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from ..errors import UsageError
+from ..sweep import processes
+
+# Per-draw arrays, joined along the chain axis; the scalars below add up.
+_PER_CHAIN = ("z", "lp", "diverging", "n_steps", "tree_depth", "acceptance_rate", "energy",
+              "step_size")  # fmt: skip
+_SUMMED = ("gradient_evaluations", "member_solves")
+
+
+class ChainsFailed(UsageError):
+    """A process sampling a group of chains died (killed, or out of memory)."""
+
+
+def usable_cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def workers(config) -> int:
+    """The processes `config`'s chains run on: `config.workers`, or one per usable core and
+    at most one per chain; 0 (this process) on one core."""
+    if config.workers is not None:
+        return min(config.workers, config.chains)
+    count = min(usable_cores(), config.chains)
+    return count if count > 1 else 0
+
+
+def groups(chains: int, count: int) -> list[list[int]]:
+    """`chains` split into `count` groups of consecutive chains, sizes differing by one at
+    most (larger first); one group of all when `count` is 0 or 1."""
+    count = max(1, min(count, chains))
+    return [part.tolist() for part in np.array_split(np.arange(chains), count)]
+
+
+def _set_up(cache_dir: str | None) -> None:
+    processes.die_with_parent()
+    from .. import runtime
+
+    runtime.configure(cache_dir, cache=cache_dir is not None)
+
+
+def _sample_group(config, chains: list[int]) -> dict[str, Any]:
+    from . import bayes
+
+    return bayes.sample_chains(config, chains, bayes.Solves(config))
+
+
+def sample_in_processes(config, chain_groups: list[list[int]]) -> dict[str, Any]:
+    """`bayes.sample`'s result, each group of chains sampled in a spawned process.
+    `compile_seconds` and `sampling_seconds` are the slowest group's (they run at once);
+    `processes_seconds` the whole parallel part, the processes' start-up included."""
+    import jax
+
+    cache_dir = jax.config.jax_compilation_cache_dir
+    start = time.perf_counter()
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(len(chain_groups), mp_context=context,
+                                                initializer=_set_up,
+                                                initargs=(cache_dir,)) as pool:  # fmt: skip
+        futures = [pool.submit(_sample_group, config, group) for group in chain_groups]
+        try:
+            parts = [future.result() for future in futures]
+        except concurrent.futures.process.BrokenProcessPool as error:
+            raise ChainsFailed(f"a process sampling chains died ({error}); set [design] "
+                               f"workers = 0 to sample in this process") from None  # fmt: skip
+    joined: dict[str, Any] = {k: np.concatenate([p[k] for p in parts]) for k in _PER_CHAIN}
+    joined.update({k: sum(p[k] for p in parts) for k in _SUMMED})
+    joined["compile_seconds"] = max(p["compile_seconds"] for p in parts)
+    joined["sampling_seconds"] = max(p["sampling_seconds"] for p in parts)
+    joined["processes_seconds"] = time.perf_counter() - start
+    joined["batch"] = max(p["batch"] for p in parts)
+    joined["workers"] = len(chain_groups)
+    return joined
