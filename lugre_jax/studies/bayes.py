@@ -719,7 +719,7 @@ def sample(config: BayesConfig, solves: Solves | None = None) -> dict[str, Any]:
 def sample_chains(config: BayesConfig, chains, solves: Solves) -> dict[str, Any]:
     """Chains `chains` (indices into the config's `chains`) in this process, vmapped
     together: each with the key and start it has among all the config's chains, so that
-    its draws do not depend on how the chains are grouped."""
+    a group of chains draws the same in any process (`bayes_chains`)."""
     import blackjax
     import jax
     import jax.numpy as jnp
