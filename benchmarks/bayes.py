@@ -2,7 +2,8 @@
 coverage of its credible intervals on synthetic data.
 
     .venv/bin/python -m benchmarks.bayes [--config sweeps/bayes_paper.toml]
-        [--chains 4 --warmup 500 --draws 1000] [--walkers 16] [--workers N] [--out FILE.json]
+        [--chains 4 --warmup 500 --draws 1000] [--walkers 16] [--workers N] [--seeds S ...]
+        [--out FILE.json]
     .venv/bin/python -m benchmarks.bayes --coverage [--repeats 20] [--first-seed 0]
         [--chains 4 --warmup 200 --draws 300] [--out FILE.json]
 
@@ -11,8 +12,9 @@ compile first, then the timed run; the chains on `--workers` processes, by defau
 per core: the wall is the slowest process's, `processes_seconds` the whole parallel part),
 then the same log-density (its solve inlined, values
 only) by emcee's affine-invariant ensemble (`emcee` from the `bench` extra, vectorized: one
-batched solve of every walker per step) for as many likelihood evaluations as NUTS made
-gradient evaluations, timed after a compiling call. Reported per sampler: wall seconds,
+batched solve per half of the walkers, as its stretch move proposes, in this process) for
+as many likelihood evaluations as NUTS made gradient evaluations, timed after compiling
+calls for both shapes. Reported per sampler: wall seconds,
 evaluations, ESS (bulk, ArviZ) of the first inferred parameter (C in the paper's config)
 and ESS per second; emcee's ESS from its walkers as chains after discarding the first half.
 
@@ -59,12 +61,33 @@ gates = [[0.005, 0.02], [0.02, 0.035]]
 """
 
 
-def _overrides(config, args):
+def _overrides(config, args, seed=None):
+    seed = config.seed if seed is None else seed
     return dataclasses.replace(config, chains=args.chains, warmup=args.warmup, draws=args.draws,
-                               workers=args.workers)  # fmt: skip
+                               workers=args.workers, seed=seed)  # fmt: skip
 
 
-def speed(args) -> dict:
+def speeds(args) -> dict:
+    """`speed` for each of `--seeds` (the chains' and walkers' seed): an ESS from 4 chains
+    varies from run to run by a third (docs/sensitivities.md), so the ratio is the
+    median of the seeds'."""
+    import os
+    import statistics
+
+    from lugre_jax.sweep.provenance import cpu_model
+
+    runs = [speed(args, seed) for seed in args.seeds]
+    if len(runs) == 1:
+        out = runs[0]
+    else:
+        ratios = [r["ess_per_second_ratio"] for r in runs]
+        out = {"seeds": args.seeds, "runs": runs, "ess_per_second_ratios": ratios,
+               "ess_per_second_ratio_median": statistics.median(ratios)}  # fmt: skip
+    return {**out, "cpu": cpu_model(), "cpus": os.cpu_count(),
+            "load_average_end": os.getloadavg()}  # fmt: skip
+
+
+def speed(args, seed=None) -> dict:
     import emcee
     import jax
     import numpy as np
@@ -73,7 +96,7 @@ def speed(args) -> dict:
     from lugre_jax.studies.design import load_design
 
     az = bayes._arviz()
-    config = _overrides(load_design(args.config), args)
+    config = _overrides(load_design(args.config), args, seed)
     name = config.inferred[0]
     samples = bayes.sample(config)
     idata = bayes.inference_data(config, samples)
@@ -101,7 +124,10 @@ def speed(args) -> dict:
     starts = np.concatenate([bayes.initial_positions(config, rng)
                              for _ in range(-(-walkers // config.chains))])[:walkers]  # fmt: skip
     start = time.perf_counter()
-    batched(starts).block_until_ready()  # compile
+    # Compiled for both shapes it is called with: the whole ensemble (its start) and each
+    # half (emcee's stretch move proposes for one half of the walkers at a time).
+    batched(starts).block_until_ready()
+    batched(starts[: walkers // 2]).block_until_ready()
     compile_seconds = time.perf_counter() - start
     steps = max(nuts["gradient_evaluations"] // walkers, 2)
     sampler = emcee.EnsembleSampler(walkers, starts.shape[1],
@@ -124,6 +150,7 @@ def speed(args) -> dict:
     }
     return {
         "config": str(args.config),
+        "seed": config.seed,
         "parameter": name,
         "chains": config.chains,
         "warmup": config.warmup,
@@ -190,6 +217,8 @@ def main(argv=None) -> None:
     parser.add_argument("--warmup", type=int)
     parser.add_argument("--draws", type=int)
     parser.add_argument("--walkers", type=int, default=16)
+    parser.add_argument("--seeds", type=int, nargs="+", help="speed: one run per seed (the "
+                        "config's [design] seed by default), and the ratio's median")
     parser.add_argument("--workers", type=int, help="NUTS's processes ([design] workers; "
                         "default: one per core, at most one per chain; 0: this process)")
     parser.add_argument("--out", type=Path)
@@ -202,7 +231,9 @@ def main(argv=None) -> None:
     from lugre_jax import runtime
 
     runtime.configure()
-    result = coverage(args) if args.coverage else speed(args)
+    if args.seeds is None:
+        args.seeds = [None]
+    result = coverage(args) if args.coverage else speeds(args)
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:

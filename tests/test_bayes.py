@@ -7,6 +7,7 @@ check of the issue is `benchmarks/bayes.py --coverage` (docs/sensitivities.md)."
 
 import dataclasses
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -100,6 +101,43 @@ def test_log_density_gradient_matches_central_differences(study):
             np.testing.assert_allclose(grad[:, i], fd, rtol=1e-5)
 
 
+def test_a_shared_noise_is_one_sampled_sd_for_its_columns(study):
+    """Columns given one `group` share one inferred sd: the density at (θ, log s) is that
+    of a separate sd per column, both at s, less the second one's prior."""
+    root, config, solves = study
+    text = _config_text()
+    configs = {}
+    for name, spec in (("shared", '{ sd_prior = 0.01, group = "gates" }'),
+                       ("separate", "{ sd_prior = 0.01 }")):  # fmt: skip
+        path = root / f"{name}.toml"
+        path.write_text(text.replace(f"{{ sd = {NOISE_SD} }}", spec))
+        configs[name] = load_design(path)
+    assert configs["shared"].names == ("C", "Fc", "sd_gates")
+    assert configs["separate"].names == ("C", "Fc", "sd_t_gate0", "sd_t_gate1")
+    z = bayes.initial_positions(configs["shared"], np.random.default_rng(5))  # 2 chains
+    log_s = z[:, -1:]
+    densities = {name: jax.jit(jax.vmap(bayes.log_density(c, solves)[0]))
+                 for name, c in configs.items()}  # fmt: skip
+    shared = np.asarray(densities["shared"](z))
+    separate = np.asarray(densities["separate"](np.concatenate([z, log_s], axis=1)))
+    second_prior = np.asarray(bayes.log_halfnormal_v(log_s[:, 0], 0.01))
+    assert np.isfinite(shared).all()
+    np.testing.assert_allclose(shared, separate - second_prior, rtol=1e-12)
+
+
+def test_the_shipped_studies_load():
+    """The paper's study shares one noise among its 15 times; its per-table variant has
+    one per table; the same priors and data."""
+    sweeps = Path(__file__).resolve().parents[1] / "sweeps"
+    shared = load_design(sweeps / "bayes_paper.toml")
+    tables = load_design(sweeps / "bayes_paper_tables.toml")
+    priors = ("C", "Fc", "Fs", "sigma2")
+    assert shared.names == (*priors, "sd_gates")
+    assert tables.names == (*priors, "sd_t_gate0", "sd_t_gate1", "sd_t_gate2")
+    assert shared.priors == tables.priors and shared.simulation == tables.simulation
+    np.testing.assert_array_equal(shared.observations.value, tables.observations.value)
+
+
 @pytest.fixture(scope="module")
 def posterior(study):
     """The study sampled once (2 chains × (100 + 100)) and written to DIR."""
@@ -133,6 +171,7 @@ def test_bayes_design_writes_posterior_and_report(posterior):
         assert post["q05"] <= post["q50"] == saved["fitted"][name] <= post["q95"]
     assert saved["iterations"] == 200 and saved["gradient_evaluations"] >= 2 * 200
     assert saved["wall_seconds"] > 0 and isinstance(saved["divergences"], int)
+    assert 0 < saved["solve_seconds"] < saved["sampling_seconds"]
     # not_converged exactly when R-hat > 1.01 or a divergence, and then says why.
     worst = max(p["r_hat"] for p in saved["posterior"].values())
     assert (saved["status"] == "not_converged") == (worst > 1.01 or saved["divergences"] > 0)
@@ -235,6 +274,19 @@ def test_trajectory_data_are_the_model_samples_interpolated(tmp_path):
         (
             lambda t: t.replace("t_gate0 = { sd = 0.004 }", "t_gate0 = { sd = -1.0 }"),
             "design.noise.t_gate0.sd: must be positive",
+        ),
+        (
+            lambda t: t.replace("t_gate0 = { sd = 0.004 }", 't_gate0 = { sd = 0.004, group = "g" }')
+            .replace("t_gate1 = { sd = 0.004 }", 't_gate1 = { sd = 0.005, group = "g" }'),
+            "design.noise.t_gate1: shares the noise 'g' with t_gate0",
+        ),
+        (
+            lambda t: t.replace("t_gate0 = { sd = 0.004 }", "t_gate0 = { sd = 0.004, group = 3 }"),
+            "design.noise.t_gate0.group: must be a name",
+        ),
+        (
+            lambda t: t.replace("t_gate0 = { sd = 0.004 }", "t_gate0 = { sd = 0.004, sdd = 1 }"),
+            "design.noise.t_gate0: must be { sd = VALUE }",
         ),
         (
             lambda t: t.replace("sd = 15.0", "sd = 15.0\nmode = 3.0"),

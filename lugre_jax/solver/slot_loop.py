@@ -11,10 +11,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from equinox import internal as eqxi
 
 from ..model import cylinder, friction
 from ..model.params import ALL_NAMES, Params
+from . import clock as clock_mod
 from . import metrics as metrics_mod
 from . import saveat as saveat_mod
 from .columns import metric_names
@@ -214,9 +214,8 @@ def build(layout: Layout):
             t_prev, t_next, tuple(clock[INV]), tuple(slots.state[:4]), state, p, numbers,
         )  # fmt: skip
         keep = keep & running
-        t_prev_new = jnp.minimum(t_prev_new, t1)
-        clipped = jnp.where(keep, t1, t_prev_new + 0.5 * (t1 - t_prev_new))
-        t_next_new = jnp.where(t_next_new > t1_floor, clipped, t_next_new)
+        t_prev_new, t_next_new = clock_mod.next_interval(keep, t_prev_new, t_next_new, t1,
+                                                         t1_floor)  # fmt: skip
         ends = jnp.stack([jnp.stack(e) for e in ends])
         return Attempt(running, keep, t_prev, t_next, t_prev_new, t_next_new, inv, y1, state,
                        state1, ends)  # fmt: skip
@@ -494,9 +493,7 @@ def build(layout: Layout):
         queue_p = _params(queue.params, delta)
         t_next, state = jax.vmap(prepare, in_axes=(0, None), out_axes=(0, 0))(queue_p, numbers)
         prepared = (t_next, jnp.stack(state))
-        t1_floor = numbers.t1
-        for _ in range(100):  # diffeqsolve rounds a step end within 100 ULP of t1 onto t1
-            t1_floor = eqxi.prevbefore(t1_floor)
+        t1_floor = clock_mod.t1_floor(numbers.t1)
         size = queue.member.shape[0] + width
         if values is None:
             values = blank_values(layout)

@@ -11,7 +11,9 @@ through the solver.
 - Each log-density evaluation solves every measurement condition as one vmapped batch;
   its gradient is forward-mode autodiff through that solve (one tangent per inferred
   model parameter: a handful, so cheaper than the reverse-mode adjoint), handed to the
-  sampler's `jax.grad` as a custom VJP. The chains are vmapped together.
+  sampler's `jax.grad` as a custom VJP. The chains are vmapped together. Gate times
+  alone are solved by `solver/gate_loop.py` (only what they need, up to the last gate),
+  anything else by the sweeps' `member_metrics`.
 - NUTS and Stan's window adaptation from BlackJAX (per chain); R-hat and bulk/tail ESS
   from ArviZ.
 
@@ -118,6 +120,9 @@ class BayesConfig:
     target_accept: float = 0.8
     max_tree_depth: int = 10
     workers: int | None = None  # processes for the chains; None: one per core (bayes_chains)
+    # column → the name of the noise it shares with other columns (`group`); a column not
+    # named here has a noise of its own, named after it.
+    noise_groups: dict[str, str] = dataclasses.field(default_factory=dict)
 
     @property
     def inferred(self) -> tuple[str, ...]:
@@ -125,12 +130,23 @@ class BayesConfig:
 
     @property
     def noise_inferred(self) -> tuple[str, ...]:
-        return tuple(c for c in self.observations.columns if self.noise[c][0] == "sd_prior")
+        """The inferred noise sds, by name: one per group of columns sharing it (a column
+        alone is a group named after it), in the order of their first column."""
+        names = [self.noise_group(c) for c in self.observations.columns
+                 if self.noise[c][0] == "sd_prior"]  # fmt: skip
+        return tuple(dict.fromkeys(names))
+
+    def noise_group(self, column: str) -> str:
+        return self.noise_groups.get(column, column)
+
+    def noise_columns(self, group: str) -> tuple[str, ...]:
+        """The observed columns whose noise is `group`'s."""
+        return tuple(c for c in self.observations.columns if self.noise_group(c) == group)
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The sampled quantities: the inferred parameters, then `sd_<column>` per
-        inferred noise."""
+        """The sampled quantities: the inferred parameters, then `sd_<name>` per inferred
+        noise (its column's name, or its group's)."""
         return self.inferred + tuple(f"sd_{c}" for c in self.noise_inferred)
 
 
@@ -184,7 +200,7 @@ def load(path: Path, raw: dict[str, Any]) -> BayesConfig:
     if any(c in TRAJECTORY_COLUMNS for c in observations.columns) and settings.n_save < 2:
         raise ConfigError(path, "simulation.n_save", "a measured trajectory is compared "
                           "with the model's samples: set n_save (e.g. 2001)")  # fmt: skip
-    noise = _noise(path, design.get("noise"), observations.columns)
+    noise, noise_groups = _noise(path, design.get("noise"), observations.columns)
     # The conditions with the base, every prior's median: a physical member each.
     members = {**DEFAULTS, **base}
     members.update({p.name: float(p.marginal().ppf(0.5)) for p in priors})
@@ -197,7 +213,7 @@ def load(path: Path, raw: dict[str, Any]) -> BayesConfig:
     return BayesConfig(
         path=str(path), kind="bayes", data_source=data, priors=priors, noise=noise,
         observations=observations, base=base, simulation=settings, seed=seed,
-        target_accept=target_accept, workers=workers, **counts,
+        target_accept=target_accept, workers=workers, noise_groups=noise_groups, **counts,
     )  # fmt: skip
 
 
@@ -245,30 +261,44 @@ def _priors(path, table: Any, base: dict[str, float]) -> tuple[Prior, ...]:
     return tuple(priors)
 
 
-def _noise(path, table: Any, columns: tuple[str, ...]) -> dict[str, tuple[str, float]]:
+def _noise(path, table: Any, columns: tuple[str, ...]):
+    """(column → (kind, value), column → group name for the columns given a `group`)."""
     table = {} if table is None else table
     if not isinstance(table, dict):
         raise ConfigError(path, "design.noise", "must be a table: COLUMN = { sd = ... } or "
                           "{ sd_prior = ... }")  # fmt: skip
-    noise = {}
+    noise, groups = {}, {}
     for column, spec in table.items():
         key = f"design.noise.{column}"
         if column not in columns:
             raise ConfigError(path, key, f"is not an observed column of the data (those: "
                               f"{', '.join(columns)})")  # fmt: skip
-        if not isinstance(spec, dict) or len(spec) != 1 or not {"sd", "sd_prior"} & set(spec):
+        kinds = {"sd", "sd_prior"} & set(spec) if isinstance(spec, dict) else set()
+        if len(kinds) != 1 or set(spec) - {"sd", "sd_prior", "group"}:
             raise ConfigError(path, key, "must be { sd = VALUE } (fixed) or "
-                              "{ sd_prior = SCALE } (half-normal, inferred)")  # fmt: skip
-        ((kind, value),) = spec.items()
-        value = number(path, f"{key}.{kind}", value)
+                              "{ sd_prior = SCALE } (half-normal, inferred), with an optional "
+                              'group = "NAME" (columns of one group share the noise)')  # fmt: skip
+        (kind,) = kinds
+        value = number(path, f"{key}.{kind}", spec[kind])
         if not value > 0:
             raise ConfigError(path, f"{key}.{kind}", f"must be positive, got {value:g}")
         noise[column] = (kind, value)
+        if "group" in spec:
+            if not isinstance(spec["group"], str) or not spec["group"].isidentifier():
+                raise ConfigError(path, f"{key}.group", f"must be a name (letters, digits, "
+                                  f"_), got {spec['group']!r}")  # fmt: skip
+            groups[column] = spec["group"]
     for column in columns:
         if column not in noise:
             raise ConfigError(path, f"design.noise.{column}", "is missing: every observed "
                               "column needs one, { sd = ... } or { sd_prior = ... }")  # fmt: skip
-    return noise
+    # One noise per group: its columns must say the same of it.
+    for column, group in groups.items():
+        first = next(c for c in columns if groups.get(c, c) == group)
+        if noise[column] != noise[first]:
+            message = f"shares the noise {group!r} with {first}: give both the same sd"
+            raise ConfigError(path, f"design.noise.{column}", message + " or sd_prior")
+    return noise, groups
 
 
 def _paper_observations() -> Observations:
@@ -459,13 +489,17 @@ def _settings(config: BayesConfig) -> SolverSettings:
     return dataclasses.replace(config.simulation, adjoint="forward")
 
 
-def predictor(config: BayesConfig):
+def predictor(config: BayesConfig, *, general: bool = False):
     """θ (the inferred model parameters, in `config.inferred` order) → the model's value
-    of every observation, from one vmapped solve of all the conditions (JAX)."""
+    of every observation, from one vmapped solve of all the conditions (JAX).
+
+    `general`: solve by `member_metrics` even where the gate loop would serve (to compare
+    the two, `benchmarks/gate_loop.py`)."""
     import jax
     import jax.numpy as jnp
 
     from ..model.params import Params
+    from ..solver import gate_loop
     from ..solver.member import simulate_traced
 
     obs = config.observations
@@ -478,10 +512,16 @@ def predictor(config: BayesConfig):
     column, condition = np.asarray(obs.column), np.asarray(obs.condition)
     times = jnp.asarray(np.nan_to_num(obs.time))
 
+    # Gate times alone (the paper's data): a loop that computes only those, and stops at
+    # the last gate; anything else: the general solve.
+    gates_only = not (trajectory or general) and gate_loop.supports(structure, obs.columns)
+
     def solve_condition(theta, condition_values):
         member = base.replace(**condition_values, **{n: theta[i] for i, n in enumerate(names)})
         if trajectory:
             return simulate_traced(member, structure, numbers)
+        if gates_only:
+            return gate_loop.gate_metrics(member, structure, numbers), None
         from ..solver.member import member_metrics
 
         return member_metrics(member, structure, numbers), None
@@ -530,7 +570,8 @@ class Solves:
 
         self._batched = jax.jit(jax.vmap(values_and_jacobian))
         self._compiled: dict[int, Any] = {}
-        self.calls = 0
+        self.calls = 0  # members solved
+        self.seconds = 0.0  # in the compiled solve, compiles not included
 
     def __call__(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import jax
@@ -542,7 +583,9 @@ class Solves:
         if len(flat) not in self._compiled:
             spec = jax.ShapeDtypeStruct(flat.shape, np.float64)
             self._compiled[len(flat)] = self._batched.lower(spec).compile()
-        values, jacobian = self._compiled[len(flat)](flat)
+        start = time.perf_counter()
+        values, jacobian = jax.device_get(self._compiled[len(flat)](flat))
+        self.seconds += time.perf_counter() - start
         self.calls += len(flat)
         lead = theta.shape[:-1]
         return (np.asarray(values).reshape(*lead, self.n_observations),
@@ -595,7 +638,10 @@ def _log_density(config: BayesConfig, model):
     value = jnp.asarray(obs.value)
     fixed_sd = np.array([config.noise[c][1] if config.noise[c][0] == "sd" else np.nan
                          for c in obs.columns])  # fmt: skip
-    inferred_noise = [obs.columns.index(c) for c in config.noise_inferred]
+    # Per inferred noise: the columns it is the sd of, and its prior's scale.
+    inferred_noise = [([obs.columns.index(c) for c in config.noise_columns(group)],
+                       config.noise[config.noise_columns(group)[0]][1])
+                      for group in config.noise_inferred]  # fmt: skip
     signs = [(i, SIGNS.get(p.name)) for i, p in enumerate(config.priors)]
     names = config.inferred
     fixed = {**DEFAULTS, **config.base}
@@ -618,9 +664,9 @@ def _log_density(config: BayesConfig, model):
         theta = jnp.stack([to_theta(p, u[i]) for i, p in enumerate(config.priors)])
         lp = sum(log_prior_u(p, u[i]) for i, p in enumerate(config.priors))
         sd = jnp.asarray(fixed_sd)
-        for k, col in enumerate(inferred_noise):
-            lp = lp + log_halfnormal_v(log_sd[k], config.noise[obs.columns[col]][1])
-            sd = sd.at[col].set(jnp.exp(log_sd[k]))
+        for k, (cols, scale) in enumerate(inferred_noise):
+            lp = lp + log_halfnormal_v(log_sd[k], scale)
+            sd = sd.at[np.asarray(cols)].set(jnp.exp(log_sd[k]))
         ok = physical(theta)
         # A non-physical θ is never solved: the solve sees a safe stand-in, the density -inf.
         safe = jnp.where(ok, theta, jnp.stack([jnp.asarray(float(p.marginal().ppf(0.5)))
@@ -649,8 +695,9 @@ def initial_positions(config: BayesConfig, rng: np.random.Generator) -> np.ndarr
     for prior in config.priors:
         theta = prior.marginal().ppf(rng.uniform(0.25, 0.75, config.chains))
         z.append(to_u(prior, theta))
-    for column in config.noise_inferred:
-        z.append(np.log(config.noise[column][1] * rng.uniform(0.5, 1.0, config.chains)))
+    for group in config.noise_inferred:
+        scale = config.noise[config.noise_columns(group)[0]][1]
+        z.append(np.log(scale * rng.uniform(0.5, 1.0, config.chains)))
     return np.stack(z, axis=1)
 
 
@@ -690,7 +737,9 @@ def initial_inverse_mass(config: BayesConfig, solves: Solves, z0: np.ndarray) ->
     prior_curvature = [1 / p.values["sigma"] ** 2 if p.dist == "lognormal" else
                        1 / p.values["sd"] ** 2 if p.dist == "normal" else 0.5
                        for p in config.priors]  # fmt: skip
-    counts = [2.0 * np.sum(obs.column == obs.columns.index(c)) for c in config.noise_inferred]
+    counts = [2.0 * np.sum(np.isin(obs.column, [obs.columns.index(c) for c in
+                                                 config.noise_columns(group)]))
+              for group in config.noise_inferred]  # fmt: skip
     dim = d + len(counts)
     curvature = np.zeros((len(z0), dim, dim))
     curvature[:, :d, :d] = np.einsum("cki,ckj->cij", weighted, weighted)
@@ -755,7 +804,7 @@ def sample_chains(config: BayesConfig, chains, solves: Solves) -> dict[str, Any]
     run = jax.jit(jax.vmap(one_chain))
     compiled = run.lower(keys, z0, inverse_mass).compile()
     compile_seconds = time.perf_counter() - start
-    calls_before = solves.calls
+    calls_before, seconds_before = solves.calls, solves.seconds
     start = time.perf_counter()
     trace, step_size, warm_steps = jax.block_until_ready(compiled(keys, z0, inverse_mass))
     seconds = time.perf_counter() - start
@@ -778,6 +827,8 @@ def sample_chains(config: BayesConfig, chains, solves: Solves) -> dict[str, Any]
         "member_solves": solves.calls - calls_before,
         "compile_seconds": compile_seconds,
         "sampling_seconds": seconds,
+        # Of which in the solves (the rest: the sampler's own work and the callbacks).
+        "solve_seconds": solves.seconds - seconds_before,
         "batch": len(chains),  # the batch the solve is compiled for
     }
 
@@ -787,8 +838,8 @@ def draws_by_name(config: BayesConfig, z: np.ndarray) -> dict[str, np.ndarray]:
     out = {}
     for i, prior in enumerate(config.priors):
         out[prior.name] = np.asarray(to_theta(prior, z[..., i]))
-    for k, column in enumerate(config.noise_inferred):
-        out[f"sd_{column}"] = np.exp(z[..., len(config.priors) + k])
+    for k, group in enumerate(config.noise_inferred):
+        out[f"sd_{group}"] = np.exp(z[..., len(config.priors) + k])
     return out
 
 
@@ -896,11 +947,13 @@ def run(config: BayesConfig, out_dir: str | Path, solves: Solves | None = None) 
         "member_solves": samples["member_solves"],
         "compile_seconds": samples["compile_seconds"],
         "sampling_seconds": samples["sampling_seconds"],
+        "solve_seconds": samples["solve_seconds"],
         # Processes the chains ran on (0: this one), and their whole part of the wall.
         "workers": samples["workers"],
         "processes_seconds": samples.get("processes_seconds"),
         "observed_columns": list(config.observations.columns),
-        "noise": {c: {k: v} for c, (k, v) in config.noise.items()},
+        "noise": {c: {k: v, **({"group": config.noise_groups[c]} if c in config.noise_groups
+                               else {})} for c, (k, v) in config.noise.items()},  # fmt: skip
     }
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -954,7 +1007,7 @@ def predictive(config: BayesConfig, samples: dict[str, Any]) -> dict[str, np.nda
         kind, value = config.noise[column]
         sd[:, i] = value
         if kind == "sd_prior":
-            sd[:, i] = np.exp(pick[:, d + config.noise_inferred.index(column)])
+            sd[:, i] = np.exp(pick[:, d + config.noise_inferred.index(config.noise_group(column))])
     noisy = values + rng.standard_normal(values.shape) * sd[:, obs.column]
     with warnings.catch_warnings():  # a draw whose gate is never reached: NaN, skipped
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -979,8 +1032,8 @@ def _report(config, result, samples, bands, report_dir: Path) -> None:
         "",
         f"**Status: {result['status']}**, {result['divergences']} divergences, "
         f"{result['gradient_evaluations']} gradient evaluations, "
-        f"{result['sampling_seconds']:.1f} s sampling + {result['compile_seconds']:.1f} s "
-        "compile" + (f", the chains on {result['workers']} processes." if result["workers"]
+        f"{result['sampling_seconds']:.1f} s sampling ({result['solve_seconds']:.1f} s of it "
+        f"in the solves) + {result['compile_seconds']:.1f} s compile" + (f", the chains on {result['workers']} processes." if result["workers"]
                      else " (the chains in one process)."),
         "",
     ]

@@ -77,7 +77,8 @@ def _sample_group(config, chains: list[int]) -> dict[str, Any]:
 
 def sample_in_processes(config, chain_groups: list[list[int]]) -> dict[str, Any]:
     """`bayes.sample`'s result, each group of chains sampled in a spawned process.
-    `compile_seconds` and `sampling_seconds` are the slowest group's (they run at once);
+    `compile_seconds` is the slowest group's, `sampling_seconds` and `solve_seconds` those
+    of the group slowest to sample (they run at once);
     `processes_seconds` the whole parallel part, the processes' start-up included."""
     import jax
 
@@ -96,7 +97,9 @@ def sample_in_processes(config, chain_groups: list[list[int]]) -> dict[str, Any]
     joined: dict[str, Any] = {k: np.concatenate([p[k] for p in parts]) for k in _PER_CHAIN}
     joined.update({k: sum(p[k] for p in parts) for k in _SUMMED})
     joined["compile_seconds"] = max(p["compile_seconds"] for p in parts)
-    joined["sampling_seconds"] = max(p["sampling_seconds"] for p in parts)
+    slowest = max(parts, key=lambda p: p["sampling_seconds"])
+    joined["sampling_seconds"] = slowest["sampling_seconds"]
+    joined["solve_seconds"] = slowest["solve_seconds"]
     joined["processes_seconds"] = time.perf_counter() - start
     joined["batch"] = max(p["batch"] for p in parts)
     joined["workers"] = len(chain_groups)
