@@ -1033,8 +1033,9 @@ def _report(config, result, samples, bands, report_dir: Path) -> None:
         f"**Status: {result['status']}**, {result['divergences']} divergences, "
         f"{result['gradient_evaluations']} gradient evaluations, "
         f"{result['sampling_seconds']:.1f} s sampling ({result['solve_seconds']:.1f} s of it "
-        f"in the solves) + {result['compile_seconds']:.1f} s compile" + (f", the chains on {result['workers']} processes." if result["workers"]
-                     else " (the chains in one process)."),
+        f"in the solves) + {result['compile_seconds']:.1f} s compile"
+        + (f", the chains on {result['workers']} processes." if result["workers"]
+           else " (the chains in one process)."),
         "",
     ]
     lines += [f"- {p}" for p in result["problems"]]
