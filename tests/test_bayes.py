@@ -280,6 +280,11 @@ def test_trajectory_data_are_the_model_samples_interpolated(tmp_path):
             .replace("t_gate1 = { sd = 0.004 }", 't_gate1 = { sd = 0.005, group = "g" }'),
             "design.noise.t_gate1: shares the noise 'g' with t_gate0",
         ),
+        (  # a group named after a column holds that column too
+            lambda t: t.replace("t_gate1 = { sd = 0.004 }", "t_gate1 = { sd = 0.005 }")
+            .replace("t_gate0 = { sd = 0.004 }", 't_gate0 = { sd = 0.004, group = "t_gate1" }'),
+            "design.noise.t_gate1: shares the noise 't_gate1' with t_gate0",
+        ),
         (
             lambda t: t.replace("t_gate0 = { sd = 0.004 }", "t_gate0 = { sd = 0.004, group = 3 }"),
             "design.noise.t_gate0.group: must be a name",

@@ -143,6 +143,10 @@ class BayesConfig:
         """The observed columns whose noise is `group`'s."""
         return tuple(c for c in self.observations.columns if self.noise_group(c) == group)
 
+    def noise_scale(self, group: str) -> float:
+        """The half-normal prior's scale of an inferred noise (its columns all give it)."""
+        return self.noise[self.noise_columns(group)[0]][1]
+
     @property
     def names(self) -> tuple[str, ...]:
         """The sampled quantities: the inferred parameters, then `sd_<name>` per inferred
@@ -292,8 +296,10 @@ def _noise(path, table: Any, columns: tuple[str, ...]):
         if column not in noise:
             raise ConfigError(path, f"design.noise.{column}", "is missing: every observed "
                               "column needs one, { sd = ... } or { sd_prior = ... }")  # fmt: skip
-    # One noise per group: its columns must say the same of it.
-    for column, group in groups.items():
+    # One noise per group (a group may be named after a column: that column is in it too):
+    # its columns must say the same of it.
+    for column in columns:
+        group = groups.get(column, column)
         first = next(c for c in columns if groups.get(c, c) == group)
         if noise[column] != noise[first]:
             message = f"shares the noise {group!r} with {first}: give both the same sd"
@@ -640,8 +646,7 @@ def _log_density(config: BayesConfig, model):
                          for c in obs.columns])  # fmt: skip
     # Per inferred noise: the columns it is the sd of, and its prior's scale.
     inferred_noise = [([obs.columns.index(c) for c in config.noise_columns(group)],
-                       config.noise[config.noise_columns(group)[0]][1])
-                      for group in config.noise_inferred]  # fmt: skip
+                       config.noise_scale(group)) for group in config.noise_inferred]  # fmt: skip
     signs = [(i, SIGNS.get(p.name)) for i, p in enumerate(config.priors)]
     names = config.inferred
     fixed = {**DEFAULTS, **config.base}
@@ -696,8 +701,7 @@ def initial_positions(config: BayesConfig, rng: np.random.Generator) -> np.ndarr
         theta = prior.marginal().ppf(rng.uniform(0.25, 0.75, config.chains))
         z.append(to_u(prior, theta))
     for group in config.noise_inferred:
-        scale = config.noise[config.noise_columns(group)[0]][1]
-        z.append(np.log(scale * rng.uniform(0.5, 1.0, config.chains)))
+        z.append(np.log(config.noise_scale(group) * rng.uniform(0.5, 1.0, config.chains)))
     return np.stack(z, axis=1)
 
 
