@@ -68,9 +68,9 @@ def _overrides(config, args, seed=None):
 
 
 def speeds(args) -> dict:
-    """`speed` for each of `--seeds` (the chains' and walkers' seed): an ESS from 4 chains
-    varies from run to run by a third (docs/sensitivities.md), so the ratio is the
-    median of the seeds'."""
+    """`speed` for each of `--seeds` (the chains' keys and starts, and the walkers'
+    starts; emcee draws its moves from a generator of its own, unseeded): one run's ESS of
+    4 chains is a noisy estimate, so the ratio reported is the median of the seeds'."""
     import os
     import statistics
 
