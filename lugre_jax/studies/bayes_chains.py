@@ -43,7 +43,7 @@ class ChainsFailed(UsageError):
 
 
 def usable_cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return len(processes.usable_cpus()) or os.cpu_count() or 1
 
 
 def workers(config) -> int:

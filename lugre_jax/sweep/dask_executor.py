@@ -21,6 +21,7 @@ from distributed import Client, KilledWorker, LocalCluster, Security, WorkerPlug
 from distributed.core import rpc
 
 from ..runtime import worker_environment
+from . import processes
 from .dask_local import LocalWorkers, SchedulerError, parse_scheduler
 from .executors import SweepFailed
 
@@ -108,7 +109,7 @@ def worker_report(dask_worker=None) -> dict[str, Any]:
     if threads > 1:
         problems.append(f"{threads} threads: two segments share one process and its cores; "
                         "start workers with --nthreads 1")
-    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    cores = processes.usable_cpus()
     return {"problems": problems, "solves": dict(compiled.origins),
             "core": cores[0] if len(cores) == 1 else None}  # fmt: skip
 

@@ -18,7 +18,7 @@ import tempfile
 from pathlib import Path
 
 from ..runtime import PIN_VARIABLE, worker_environment
-from .processes import pin_to  # the standard library only: nothing reads the environment
+from .processes import pin_to, usable_cpus  # the standard library only: reads no environment
 
 os.environ.update(worker_environment())
 _held: list = []  # the lock of this process's core, held while it lives
@@ -35,7 +35,7 @@ def claim_core(directory: str | os.PathLike | None = None) -> int | None:
     try:
         root = Path(directory or Path(tempfile.gettempdir()) / f"lugre-jax-cores-{os.getuid()}")
         root.mkdir(parents=True, exist_ok=True)
-        for cpu in sorted(os.sched_getaffinity(0)):
+        for cpu in usable_cpus():
             handle = open(root / f"{cpu}.lock", "a+")  # noqa: SIM115 - held while it lives
             try:
                 fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)

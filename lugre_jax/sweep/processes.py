@@ -54,10 +54,15 @@ def pin_to(cpu: int | None) -> None:
             os.sched_setaffinity(thread, {cpu})
 
 
+def usable_cpus() -> list[int]:
+    """The cores this process may run on, in order; empty where the OS does not say."""
+    return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+
+
 def core_of(index: int, workers: int) -> int | None:
     """The core that worker `index` of `workers` is pinned to: one each, where this process
     may run on enough of them; None (unpinned) otherwise."""
-    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    cpus = usable_cpus()
     return cpus[index % workers] if len(cpus) >= workers else None
 
 
