@@ -15,7 +15,8 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
-from lugre_jax.studies import bayes, bayes_chains
+from lugre_jax.studies import bayes
+from lugre_jax.studies.bayes import chains as bayes_chains
 from lugre_jax.studies.design import load_design
 
 GATES = [[0.005, 0.02], [0.02, 0.035]]  # passed by 0.7 s

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config_io import (
+from ...config_io import (
     ConfigError,
     check_keys,
     choice,
@@ -43,10 +43,10 @@ from ..config_io import (
     parse_base,
     parse_simulation,
 )
-from ..model.names import ALL_NAMES, DEFAULTS, SIGNS, physical_problems, suggest
-from ..solver.columns import NOT_DIFFERENTIABLE, metric_names
-from ..solver.settings import SolverSettings
-from ..uq import distributions as dists
+from ...model.names import ALL_NAMES, DEFAULTS, SIGNS, physical_problems, suggest
+from ...solver.columns import NOT_DIFFERENTIABLE, metric_names
+from ...solver.settings import SolverSettings
+from ...uq import distributions as dists
 
 # The paper's Tables 2-4 (five runs each) at the gate pairs `sweeps/calibrate_paper.toml`
 # assumes (docs/model.md says why): the times the calibration fits.
@@ -504,9 +504,9 @@ def predictor(config: BayesConfig, *, general: bool = False):
     import jax
     import jax.numpy as jnp
 
-    from ..model.params import Params
-    from ..solver import gate_loop
-    from ..solver.member import simulate_traced
+    from ...model.params import Params
+    from ...solver import gate_loop
+    from ...solver.member import simulate_traced
 
     obs = config.observations
     settings = _settings(config)
@@ -528,7 +528,7 @@ def predictor(config: BayesConfig, *, general: bool = False):
             return simulate_traced(member, structure, numbers)
         if gates_only:
             return gate_loop.gate_metrics(member, structure, numbers), None
-        from ..solver.member import member_metrics
+        from ...solver.member import member_metrics
 
         return member_metrics(member, structure, numbers), None
 
@@ -759,7 +759,7 @@ def sample(config: BayesConfig, solves: Solves | None = None) -> dict[str, Any]:
     **Returns:** the draws in z (chains, draws, dim), the sampler's statistics per draw,
     gradient evaluations, and the compile and sampling seconds.
     """
-    from . import bayes_chains
+    from . import chains as bayes_chains
 
     groups = bayes_chains.groups(config.chains, bayes_chains.workers(config))
     if solves is not None or len(groups) == 1:
@@ -1021,7 +1021,7 @@ def predictive(config: BayesConfig, samples: dict[str, Any]) -> dict[str, np.nda
 
 
 def _report(config, result, samples, bands, report_dir: Path) -> None:
-    from . import bayes_plots
+    from . import plots as bayes_plots
 
     report_dir.mkdir(parents=True, exist_ok=True)
     draws = draws_by_name(config, samples["z"])

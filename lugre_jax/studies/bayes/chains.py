@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UsageError
-from ..sweep import processes
+from ...errors import UsageError
+from ...sweep import processes
 
 # Per-draw arrays, joined along the chain axis; the scalars below add up.
 _PER_CHAIN = ("z", "lp", "diverging", "n_steps", "tree_depth", "acceptance_rate", "energy",
@@ -64,13 +64,13 @@ def groups(chains: int, count: int) -> list[list[int]]:
 
 def _set_up(cache_dir: str | None) -> None:
     processes.die_with_parent()
-    from .. import runtime
+    from ... import runtime
 
     runtime.configure(cache_dir, cache=cache_dir is not None)
 
 
 def _sample_group(config, chains: list[int]) -> dict[str, Any]:
-    from . import bayes
+    from . import model as bayes
 
     return bayes.sample_chains(config, chains, bayes.Solves(config))
 
