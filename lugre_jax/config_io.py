@@ -1,5 +1,5 @@
 """What every TOML config shares: its errors, the checks of its values, `[base]` and
-`[simulation]`.
+`[simulation]`, and distribution tables' problems (`uq.tables`) said of their file.
 
 Below both the sweep config (`sweep/config.py`) and the design studies (`studies/`), which
 read the same tables the same way; above `solver/`, whose `SolverSettings` a
@@ -9,20 +9,22 @@ read the same tables the same way; above `solver/`, whose `SolverSettings` a
 from __future__ import annotations
 
 import difflib
-import math
 import tomllib
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-from . import defaults
+from . import checks, defaults
 from .errors import InputError
 from .model.names import ALL_NAMES, DEFAULTS, FRICTION_MODELS, physical_problems, suggest
 from .solver.settings import SOLVER_NAMES, SolverSettings
+from .uq.distributions import DistributionError
 
 SIMULATION_KEYS = (
     "t1", "rtol", "atol", "solver", "max_steps", "gates", "n_save", "dt_max", "stop_fraction",
     "friction",
 )  # fmt: skip
+T = TypeVar("T")
 
 
 class ConfigError(InputError):
@@ -45,21 +47,17 @@ def check_keys(path, prefix: str, table: dict, allowed: tuple[str, ...]) -> None
 
 
 def choice(path, key: str, value: Any, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        close = difflib.get_close_matches(str(value), choices, n=1)
-        hint = f" (did you mean '{close[0]}'?)" if close else ""
-        raise ConfigError(path, key, f"unknown value {value!r}{hint}; one of {', '.join(choices)}")
-    return value
+    try:
+        return checks.choice(value, choices)
+    except InputError as exc:
+        raise ConfigError(path, key, str(exc)) from None
 
 
 def number(path, key: str, value: Any, *, integer: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(path, key, f"must be a number, got {value!r}")
-    if integer and not (isinstance(value, int) or float(value).is_integer()):
-        raise ConfigError(path, key, f"must be a whole number, got {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(path, key, f"must be finite, got {value!r}")
-    return int(value) if integer else float(value)
+    try:
+        return checks.number(value, integer=integer)
+    except InputError as exc:
+        raise ConfigError(path, key, str(exc)) from None
 
 
 def strings(path, key: str, value: Any, what: str) -> list[str]:
@@ -67,6 +65,26 @@ def strings(path, key: str, value: Any, what: str) -> list[str]:
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
         raise ConfigError(path, key, f"must be a non-empty list of {what}, got {value!r}")
     return value
+
+
+def parameter_tables(path, key: str, tables: Any, none: str) -> Iterator[tuple[str, str, Any]]:
+    """(NAME, its key, its table) for each `[KEY.NAME]`, NAME checked as a parameter's;
+    `none`: what to say where `KEY` is not a table of at least one."""
+    if not isinstance(tables, dict) or not tables:
+        raise ConfigError(path, key, none)
+    for name, table in tables.items():
+        if name not in ALL_NAMES:
+            raise ConfigError(path, f"{key}.{name}", f"unknown parameter{suggest(name)}")
+        yield name, f"{key}.{name}", table
+
+
+def from_table(path, key: str, read: Callable[..., T], *args) -> T:
+    """`read(*args)` of the distribution table at `key` (`uq.tables`): its
+    `DistributionError` as a `ConfigError` naming the file and the key within the table."""
+    try:
+        return read(*args)
+    except DistributionError as exc:
+        raise ConfigError(path, f"{key}.{exc.key}" if exc.key else key, str(exc)) from None
 
 
 def read_toml(path: Path) -> dict[str, Any]:
@@ -90,6 +108,14 @@ def parse_base(path, raw: dict[str, Any]) -> dict[str, float]:
     if problems:
         raise ConfigError(path, "base", problems[0])
     return base
+
+
+def parse_shared(path, raw: dict[str, Any]) -> tuple[dict[str, float], SolverSettings]:
+    """`[base]` and `[simulation]`, the tables every config has, read the same way."""
+    for table in ("base", "simulation"):
+        if not isinstance(raw.get(table, {}), dict):
+            raise ConfigError(path, table, "must be a table")
+    return parse_base(path, raw), parse_simulation(path, raw.get("simulation", {}))
 
 
 def parse_simulation(path, table: dict) -> SolverSettings:

@@ -30,8 +30,7 @@ from ..config_io import (
     check_keys,
     choice,
     number,
-    parse_base,
-    parse_simulation,
+    parse_shared,
     read_toml,
 )
 from ..model.params import ALL_NAMES, Params, suggest
@@ -75,7 +74,7 @@ def load_design(path: str | Path) -> DesignConfig:
         return _kind_module(kind).load(path, raw)
     check_keys(path, "", raw, ("design", "bounds", "base", "simulation", "data"))
     check_keys(path, "design.", design, _DESIGN_KEYS)
-    base = parse_base(path, raw)
+    base, simulation = parse_shared(path, raw)
     start = Params.from_mapping(base)
 
     fit = design.get("fit", [])
@@ -112,12 +111,7 @@ def load_design(path: str | Path) -> DesignConfig:
             raise ConfigError(path, f"bounds.{name}", "bounds given for a parameter not fitted")
 
     common = dict(
-        path=str(path),
-        kind=kind,
-        fit=fit,
-        bounds=bounds,
-        base=base,
-        simulation=parse_simulation(path, raw.get("simulation", {})),
+        path=str(path), kind=kind, fit=fit, bounds=bounds, base=base, simulation=simulation,
         starts=number(path, "design.starts", design.get("starts", 4), integer=True),
         seed=number(path, "design.seed", design.get("seed", 0), integer=True),
         max_steps=number(path, "design.max_steps", design.get("max_steps", 50), integer=True),

@@ -40,8 +40,9 @@ from ..config_io import (
     check_keys,
     choice,
     number,
+    parameter_tables,
 )
-from ..model.names import ALL_NAMES, SIGNS, suggest
+from ..model.names import SIGNS
 from ..solver.columns import (
     DERIVED_METRICS,
     NOT_DIFFERENTIABLE,
@@ -211,14 +212,9 @@ def _constraints(path, tables: Any, allowed) -> tuple[Constraint, ...]:
 
 
 def _variables(path, table: Any, base: dict[str, float], uncertain) -> tuple[Variable, ...]:
-    if not isinstance(table, dict) or not table:
-        raise ConfigError(path, "design.vars", "no design variable: add [design.vars.NAME] "
-                          "with low and high")  # fmt: skip
     out = []
-    for name, spec in table.items():
-        key = f"design.vars.{name}"
-        if name not in ALL_NAMES:
-            raise ConfigError(path, key, f"unknown parameter{suggest(name)}")
+    none = "no design variable: add [design.vars.NAME] with low and high"
+    for name, key, spec in parameter_tables(path, "design.vars", table, none):
         if name in uncertain:
             raise ConfigError(path, key, f"{name} is both a design variable and uncertain "
                               "([params]): it is one or the other")  # fmt: skip

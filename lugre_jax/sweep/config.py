@@ -19,20 +19,21 @@ from ..config_io import (
     ConfigError,
     check_keys,
     choice,
+    from_table,
     number,
-    parse_base,
-    parse_simulation,
+    parse_shared,
     read_toml,
     strings,
 )
-from ..model.names import ALL_NAMES, DEFAULTS, SIGNS, suggest
+from ..model.names import ALL_NAMES, DEFAULTS, suggest
 from ..solver.columns import DERIVED_METRICS, NOT_DIFFERENTIABLE, metric_names
 from ..solver.settings import SolverSettings
 from ..uq import distributions as dists
+from ..uq import tables
 from ..uq.copula import CorrelationError, validate_pairs
 
 METHODS = ("grid", "random", "lhs", "sobol", "table")
-SCALES = ("linear", "log")
+SCALES = tables.SCALES
 ORDERS = ("cost", "none")
 BATCHING = ("slots", "chunks")
 
@@ -216,12 +217,8 @@ def _param_spec(path, name: str, table: Any, method: str) -> ParamSpec:
     if not isinstance(table, dict):
         raise ConfigError(path, key, "must be a table with low/high (or values, or dist)")
     check_keys(path, f"{key}.", table, _PARAM_KEYS)
-    scale = table.get("scale", "linear")
-    if scale not in SCALES:
-        raise ConfigError(
-            path, f"{key}.scale", f"must be one of {', '.join(SCALES)}, got {scale!r}"
-        )
-    if table.get("dist", "uniform") != "uniform":
+    scale = from_table(path, key, tables.scale, table)
+    if tables.names_a_distribution(table):
         return _distribution_spec(path, name, table, method)
     if "values" in table:
         values = table["values"]
@@ -262,36 +259,13 @@ def _only_keys(path, key: str, table: dict, what: str, allowed: tuple[str, ...])
 
 
 def _distribution_spec(path, name: str, table: dict, method: str) -> ParamSpec:
-    """`[params.NAME]` with `dist`: its keys checked, and refused where it puts more than
-    `NONPHYSICAL_TOLERANCE` of its probability on non-physical values."""
+    """`[params.NAME]` with `dist` (read by `uq.tables`), for the methods that draw."""
     key = f"params.{name}"
-    dist = choice(path, f"{key}.dist", table["dist"], dists.NAMES)
+    read = from_table(path, key, tables.read, table, name)
     if method not in DRAWN:
         raise ConfigError(path, f"{key}.dist", f"distributions are for the methods that draw "
                           f"points ({', '.join(DRAWN)}), not method = '{method}'")  # fmt: skip
-    needed = dists.KEYS[dist]
-    _only_keys(path, key, table, f"dist = '{dist}'", needed + dists.OPTIONAL_KEYS.get(dist, ()))
-    for k in needed:
-        if k not in table:
-            raise ConfigError(path, f"{key}.{k}", f"is missing (dist = '{dist}' takes "
-                              f"{', '.join(needed)})")  # fmt: skip
-    values = {k: number(path, f"{key}.{k}", table[k]) for k in needed}
-    scale = table.get("scale", "linear")
-    spec = ParamSpec(name=name, scale=scale, dist=None if dist == "uniform" else dist,
-                     **values)  # fmt: skip
-    try:
-        marginal = spec.marginal()
-    except dists.DistributionError as exc:
-        raise ConfigError(path, f"{key}.{exc.key}" if exc.key else key, str(exc)) from None
-    sign = SIGNS.get(name)
-    mass = 0.0 if sign is None else dists.mass_below(marginal, 0.0)
-    if mass > dists.NONPHYSICAL_TOLERANCE:
-        hint = "" if dist == "lognormal" else (
-            "; use dist = 'truncnormal' with low = 0 or above, or dist = 'lognormal'")
-        raise ConfigError(path, key, f"puts a probability of {mass:.3g} on {name} "
-                          f"{'≤' if sign == 'positive' else '<'} 0, but {name} must be "
-                          f"{sign}{hint}")  # fmt: skip
-    return spec
+    return ParamSpec(name=name, scale=read.scale, dist=read.dist, **read.values)
 
 
 LIMITS = (("width", 8, 4096), ("segment", 1, 65_536), ("chunk_size", 1, 4096),
@@ -427,7 +401,7 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
     if not 0 <= seed < 2**63:
         raise ConfigError(path, "sweep.seed", f"must be a whole number ≥ 0, got {seed}")
 
-    base = parse_base(path, raw)
+    base, simulation = parse_shared(path, raw)
     specs = tuple(_param_spec(path, name, t, method) for name, t in raw.get("params", {}).items())
     table_file = table_sha = None
     if method == "table":
@@ -462,7 +436,6 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
         if n < 1:
             raise ConfigError(path, "sweep.n", f"must be at least 1, got {n}")
 
-    simulation = parse_simulation(path, raw.get("simulation", {}))
     varied = tuple(s.name for s in specs)
     correlation = _correlation(path, raw.get("correlation"), method, varied)
     sensitivity = None

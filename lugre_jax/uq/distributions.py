@@ -133,6 +133,11 @@ class TruncNormal:
         special = _special()
         return a, b, flip, special.ndtr(a), special.ndtr(b)
 
+    def mass(self) -> float:
+        """The normal's probability of [low, high] (its digits kept far in a tail)."""
+        _, _, _, pa, pb = self._standard()
+        return float(pb - pa)
+
     def ppf(self, u):
         a, b, flip, pa, pb = self._standard()
         u = np.asarray(u, dtype=float)
@@ -222,8 +227,7 @@ def make(dist: str, values: dict[str, float], scale: str = "linear") -> Marginal
         return LogNormal(v["median"], v["sigma"])
     if dist == "truncnormal":
         marginal = TruncNormal(v["mean"], v["sd"], v["low"], v["high"])
-        _, _, _, pa, pb = marginal._standard()
-        if not pb - pa > 1e-300:
+        if not marginal.mass() > 1e-300:
             raise DistributionError("", f"[low, high] = [{v['low']:g}, {v['high']:g}] holds "
                                     "no probability of the normal (mean, sd)")  # fmt: skip
         return marginal
