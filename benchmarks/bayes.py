@@ -95,7 +95,7 @@ def speed(args, seed=None) -> dict:
     from lugre_jax.studies import bayes
     from lugre_jax.studies.design import load_design
 
-    az = bayes._arviz()
+    az = bayes.arviz()
     config = _overrides(load_design(args.config), args, seed)
     name = config.inferred[0]
     samples = bayes.sample(config)

@@ -5,6 +5,7 @@ Sized for CI: one config (two inferred parameters, two gate times, t1 = 1 s) com
 once and sampled once with 2 chains × (100 warmup + 100 draws). The 20-repeat coverage
 check of the issue is `benchmarks/bayes.py --coverage` (docs/sensitivities.md)."""
 
+import csv
 import dataclasses
 import json
 from pathlib import Path
@@ -17,6 +18,7 @@ import lugre_jax as lj
 from lugre_jax import cli
 from lugre_jax.studies import bayes
 from lugre_jax.studies.bayes import chains as bayes_chains
+from lugre_jax.studies.bayes import report as bayes_report
 from lugre_jax.studies.design import load_design
 
 GATES = [[0.005, 0.02], [0.02, 0.035]]  # passed by 0.7 s
@@ -177,7 +179,7 @@ def test_bayes_design_writes_posterior_and_report(posterior):
     worst = max(p["r_hat"] for p in saved["posterior"].values())
     assert (saved["status"] == "not_converged") == (worst > 1.01 or saved["divergences"] > 0)
     assert bool(saved["problems"]) == (saved["status"] == "not_converged")
-    az = bayes._arviz()
+    az = bayes.arviz()
     idata = az.from_netcdf(str(out / "posterior.nc"))
     assert idata.posterior["C"].shape == (2, 100)
     assert int(idata.sample_stats["diverging"].sum()) == saved["divergences"]
@@ -186,13 +188,74 @@ def test_bayes_design_writes_posterior_and_report(posterior):
         assert (out / "report" / name).stat().st_size > 0
 
 
+def test_the_report_gives_every_quantity_its_unit(posterior):
+    """report.md's table names each row's unit and shows C (3.6e-7 m^3/(s*Pa^0.5)) in
+    1e-6 of it; posterior.csv keeps the SI values with their units, as design.json does
+    and posterior.nc in each variable's `units`; `az.summary` with `round_to="none"` (as
+    docs/sensitivities.md calls it) shows C, which its default rounding makes 0."""
+    result, out = posterior
+    post = result["posterior"]
+    assert result["units"] == {"C": "m^3/(s*Pa^0.5)", "Fc": "N"}
+    text = (out / "report" / "report.md").read_text()
+    assert ("| parameter | unit | mean | sd | 5 % | median | 95 % | R-hat | ESS bulk | "
+            "ESS tail |") in text  # fmt: skip
+    rows = {cells[0]: cells for cells in (line.strip("| ").split(" | ")
+                                          for line in text.splitlines()
+                                          if line.startswith(("| C |", "| Fc |")))}  # fmt: skip
+    assert rows["C"][1] == "1e-6 m^3/(s*Pa^0.5)" and rows["Fc"][1] == "N"
+    for name, factor in (("C", 1e6), ("Fc", 1.0)):
+        # Four significant digits of the median, in the row's unit.
+        assert float(rows[name][5]) == pytest.approx(factor * post[name]["q50"], rel=1e-3)
+        assert 0.1 <= float(rows[name][5]) < 1e4
+    with open(out / "report" / "posterior.csv") as handle:
+        table = list(csv.DictReader(handle))
+    assert list(table[0]) == ["parameter", "unit", "mean", "sd", "q05", "q50", "q95", "r_hat",
+                              "ess_bulk", "ess_tail"]  # fmt: skip
+    for row in table:
+        assert row["unit"] == result["units"][row["parameter"]]
+        assert float(row["q50"]) == post[row["parameter"]]["q50"]  # SI, every digit
+    az = bayes.arviz()
+    idata = az.from_netcdf(str(out / "posterior.nc"))
+    assert idata.posterior["C"].attrs["units"] == "m^3/(s*Pa^0.5)"
+    assert idata.posterior["Fc"].attrs["units"] == "N"
+    raw = az.summary(idata, var_names=["C"], round_to="none")
+    assert float(raw.loc["C", "mean"]) == pytest.approx(post["C"]["mean"], rel=1e-12)
+    assert float(az.summary(idata, var_names=["C"]).loc["C", "mean"]) == 0.0
+
+
+def test_shown_units_scale_by_powers_of_1000(study):
+    """Where four significant digits would need an exponent, a power of 1000 named in the
+    unit; pressures in bar, as every report shows them."""
+    _, config, _ = study
+    shown = bayes_report.shown_units(config, {"C": 3.6e-7, "Fc": 70.0})
+    assert shown == {"C": ("1e-6 m^3/(s*Pa^0.5)", 1e6), "Fc": ("N", 1.0)}
+    assert bayes_report.shown_units(config, {"C": 3.6e-3, "Fc": 2.5e4})["Fc"] == ("1e3 N", 1e-3)
+    noisy = dataclasses.replace(config, noise={c: ("sd_prior", 0.01) for c in config.noise})
+    assert bayes_report.units(noisy) == {"C": "m^3/(s*Pa^0.5)", "Fc": "N", "sd_t_gate0": "s",
+                                         "sd_t_gate1": "s"}  # fmt: skip
+    inferred_e = dataclasses.replace(config, priors=(dataclasses.replace(config.priors[0],
+                                                                         name="E"),))  # fmt: skip
+    assert bayes_report.shown_units(inferred_e, {"E": 1e8}) == {"E": ("bar", 1e-5)}
+
+
+def test_measurements_are_named_by_their_run_or_row(study):
+    """The predictive plot's measurement axis: the paper's run within its table, a CSV
+    file's line (its header is line 1)."""
+    _, config, _ = study
+    assert config.observations.labels == tuple(f"row {line}" for line in range(2, 6)) * 2
+    sweeps = Path(__file__).resolve().parents[1] / "sweeps"
+    paper = load_design(sweeps / "bayes_paper.toml").observations
+    assert paper.labels == tuple(f"run {k}" for k in range(1, 6)) * 3
+    assert len(paper.labels) == len(paper.value)
+
+
 def test_chains_on_processes_draw_as_in_one(study, posterior):
     """Chain groups in spawned processes draw what the same groups draw in this process:
     two processes, each sampling chains 0-1 of the study (the `posterior` fixture's
     program, from the compilation cache), joined, equal its draws bit for bit."""
     _, config, _ = study
     _, out = posterior
-    here = bayes._arviz().from_netcdf(str(out / "posterior.nc")).posterior
+    here = bayes.arviz().from_netcdf(str(out / "posterior.nc")).posterior
     spread = bayes_chains.sample_in_processes(config, [[0, 1], [0, 1]])
     assert spread["workers"] == 2 and spread["z"].shape == (4, 100, 2)
     draws = bayes.draws_by_name(config, spread["z"])

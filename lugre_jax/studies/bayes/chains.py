@@ -1,11 +1,11 @@
-"""The chains of a Bayesian calibration on several processes, a group of chains each.
+"""Where a Bayesian calibration's chains run: here, or a group of them per process.
 
 A chain is a sequential loop of solves: one core's work. Vmapped together in one process
 the chains also wait for each other, since an iteration costs as many solves as its
 longest tree (`member_solves` against `gradient_evaluations` in design.json). So with
 `[design] workers = N` (default: one per core this process may use, at most one per
 chain) the chains are split into N groups of consecutive chains, each sampled in a
-process of its own by `bayes.sample_chains`, vmapped together there, and the draws are
+process of its own by `sampler.sample_chains`, vmapped together there, and the draws are
 joined in chain order. Every chain has the key and the start it has among all the
 config's chains, wherever it runs, so a group draws the same in any process
 (tests/test_bayes.py). Another N groups the chains otherwise, and the batched solve's
@@ -31,6 +31,9 @@ import numpy as np
 
 from ...errors import UsageError
 from ...sweep import processes
+from .config import BayesConfig
+from .model import Solves
+from .sampler import sample_chains
 
 # Per-draw arrays, joined along the chain axis; the scalars below add up.
 _PER_CHAIN = ("z", "lp", "diverging", "n_steps", "tree_depth", "acceptance_rate", "energy",
@@ -40,6 +43,22 @@ _SUMMED = ("gradient_evaluations", "member_solves")
 
 class ChainsFailed(UsageError):
     """A process sampling a group of chains died (killed, or out of memory)."""
+
+
+def sample(config: BayesConfig, solves: Solves | None = None) -> dict[str, Any]:
+    """Run the chains: warmup (per chain) and draws. On `config.workers` processes
+    (a group of chains each, vmapped together there), or here, every chain
+    vmapped together, when it is 0 or 1 or `solves` (compiled in this process) is given.
+
+    **Returns:** the draws in z (chains, draws, dim), the sampler's statistics per draw,
+    gradient evaluations, and the compile and sampling seconds.
+    """
+    chain_groups = groups(config.chains, workers(config))
+    if solves is not None or len(chain_groups) == 1:
+        solves = Solves(config) if solves is None else solves
+        return {**sample_chains(config, range(config.chains), solves), "solves": solves,
+                "workers": 0}  # fmt: skip
+    return sample_in_processes(config, chain_groups)
 
 
 def usable_cores() -> int:
@@ -69,14 +88,12 @@ def _set_up(cache_dir: str | None) -> None:
     runtime.configure(cache_dir, cache=cache_dir is not None)
 
 
-def _sample_group(config, chains: list[int]) -> dict[str, Any]:
-    from . import model as bayes
-
-    return bayes.sample_chains(config, chains, bayes.Solves(config))
+def _sample_group(config: BayesConfig, chains: list[int]) -> dict[str, Any]:
+    return sample_chains(config, chains, Solves(config))
 
 
 def sample_in_processes(config, chain_groups: list[list[int]]) -> dict[str, Any]:
-    """`bayes.sample`'s result, each group of chains sampled in a spawned process.
+    """`sample`'s result, each group of chains sampled in a spawned process.
     `compile_seconds` is the slowest group's, `sampling_seconds` and `solve_seconds` those
     of the group slowest to sample (they run at once);
     `processes_seconds` the whole parallel part, the processes' start-up included."""
