@@ -99,7 +99,8 @@ def predictive(observations, bands: Mapping[str, np.ndarray],
                         alpha=0.25, step=step, label="90 % predictive")  # fmt: skip
         ax.fill_between(x, factor * model[0, rows], factor * model[2, rows], color="tab:blue",
                         alpha=0.4, step=step, label="90 % model")  # fmt: skip
-        ax.plot(x, factor * model[1, rows], color="tab:blue", lw=1.0, label="model median")
+        ax.plot(x, factor * model[1, rows], color="tab:blue", lw=1.0, label="model median",
+                drawstyle="default" if trajectory else "steps-mid")  # as its band
         ax.plot(x, factor * observations.value[rows], "k.", ms=5, label="measured")
         ax.set_ylabel(f"{name} [{unit}]" if unit else name)
         if trajectory:
