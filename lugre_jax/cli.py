@@ -36,9 +36,13 @@ def _params_from_sets(assignments: Sequence[str]):
 
 def cmd_simulate(args) -> int:
     from .model.friction import passivity_warning
+    from .paths import check_output_file
     from .solver.member import simulate
 
     params = _params_from_sets(args.set)
+    for path, what in ((args.out, "trajectory CSV"), (args.plot, "plot")):
+        if path:  # before the solve, not after
+            check_output_file(path, what)
     if args.friction == "lugre" and (warning := passivity_warning(params)):
         print(f"lugre-jax: warning: {warning}", file=sys.stderr)
     result = simulate(params, t1=args.t1, solver=args.solver, rtol=args.rtol, atol=args.atol,

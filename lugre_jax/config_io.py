@@ -17,6 +17,7 @@ from typing import Any
 from . import defaults
 from .errors import InputError
 from .model.names import ALL_NAMES, DEFAULTS, FRICTION_MODELS, physical_problems, suggest
+from .paths import input_file_problem
 from .solver.settings import SOLVER_NAMES, SolverSettings
 
 SIMULATION_KEYS = (
@@ -69,12 +70,23 @@ def strings(path, key: str, value: Any, what: str) -> list[str]:
     return value
 
 
+def readable(path, key: str, file: Path) -> None:
+    """`ConfigError` at `key` where `file` (the config `path`, or a file it names) cannot
+    be read: missing, a directory, no permission."""
+    if problem := input_file_problem(file):
+        named = "" if Path(file) == Path(path) else f"{file}: "
+        raise ConfigError(path, key, named + ("file not found" if problem == "no such file"
+                                              else problem))  # fmt: skip
+
+
 def read_toml(path: Path) -> dict[str, Any]:
-    """The parsed TOML file; a missing file or a syntax error is a `ConfigError`."""
+    """The parsed TOML file; a file that cannot be read or a syntax error is a
+    `ConfigError`."""
+    readable(path, "", path)
     try:
         return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(path, "", "file not found") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(path, "", f"not a text file ({exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, "", f"TOML syntax error: {exc}") from None
 

@@ -39,6 +39,7 @@ import optimistix as optx
 from .. import plots
 from ..errors import InputError
 from ..model.friction import FrictionParams, LuGre, stribeck
+from ..paths import check_output_dir
 from ..solver.linsolve import SmallInverse
 
 EXPERIMENTS: tuple[str, ...] = ("stick-slip", "presliding", "lag", "breakaway")
@@ -458,10 +459,11 @@ def _breakaway_rows(t: np.ndarray, t_break: float) -> np.ndarray:
 def run(name: str, out_dir) -> dict:
     """Run experiment `name` (one of `EXPERIMENTS`) and write `out_dir/NAME.{csv,png,json}`.
 
-    Returns the summary (also in the JSON file). Raises `InputError` for an unknown name.
+    Returns the summary (also in the JSON file). Raises `InputError` for an unknown name,
+    `PathError` where `out_dir` cannot be written, before any work.
     """
     _require(name)
-    out_dir = Path(out_dir)
+    out_dir = check_output_dir(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     csv, png = out_dir / f"{name}.csv", out_dir / f"{name}.png"
     if name == "stick-slip":

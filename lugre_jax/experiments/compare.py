@@ -10,12 +10,14 @@ from .. import plots
 from ..model import friction
 from ..model.params import Params
 from ..model.steady import steady_state
+from ..paths import check_output_dir
 from ..solver.member import simulate
 
 
 def compare(out_dir: str | Path, params: Params | None = None, t1: float = 2.0) -> pd.DataFrame:
-    """Simulate `params` (Table 1) with every friction model; write curves and a table."""
-    out = Path(out_dir)
+    """Simulate `params` (Table 1) with every friction model; write curves and a table
+    (`PathError` first where `out_dir` cannot be written)."""
+    out = check_output_dir(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = Params() if params is None else params
     runs = {name: simulate(params, t1=t1, friction=name) for name in friction.MODELS}

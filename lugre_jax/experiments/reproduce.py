@@ -11,6 +11,7 @@ import pandas as pd
 from .. import plots
 from ..model.params import Params
 from ..model.steady import steady_state
+from ..paths import check_output_dir
 from ..solver.member import simulate
 from . import paper
 
@@ -26,8 +27,9 @@ def _ripple(traj, t_from: float = 0.1) -> float:
 
 
 def reproduce(out_dir: str | Path) -> dict:
-    """Write figures and comparison tables to `out_dir`; return the summary as a dict."""
-    out = Path(out_dir)
+    """Write figures and comparison tables to `out_dir`; return the summary as a dict
+    (`PathError` first where `out_dir` cannot be written)."""
+    out = check_output_dir(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     table1 = Params()
     c_fit = paper.parameter_for_plateau("C", paper.REPORTED_PLATEAU, table1)

@@ -42,6 +42,7 @@ from ..config_io import (
     number,
     parse_base,
     parse_simulation,
+    readable,
 )
 from ..model.names import ALL_NAMES, DEFAULTS, SIGNS, physical_problems, suggest
 from ..solver.columns import NOT_DIFFERENTIABLE, metric_names
@@ -320,6 +321,7 @@ def _csv_observations(path, data: str, settings: SolverSettings, priors) -> Obse
 
     file = (Path(path).parent / data).resolve()
     key = "design.data"
+    readable(path, key, file)
     try:
         table = pd.read_csv(file)
     except FileNotFoundError:

@@ -19,6 +19,7 @@ import pandas as pd
 from .. import plots
 from ..errors import InputError
 from ..model.names import ALL_NAMES, is_metric, unit_for_people
+from ..paths import check_output_dir
 from ..sweep.results import load
 from ..uq.summary import quantile
 from .report import markdown_table, missing_text, number
@@ -133,7 +134,9 @@ def compare_sweeps(dir_a: str | Path, dir_b: str | Path, out: str | Path) -> Pat
     compare.csv, elasticities.csv, distributions.png); return the Markdown's path.
 
     **Raises:** `CompareError` where they do not vary the same parameters or share no
-    metric; `NotASweep` where either holds no finished sweep."""
+    metric; `NotASweep` where either holds no finished sweep; `PathError` where `out`
+    cannot be written, before anything is read."""
+    out = check_output_dir(out, "comparison's directory")
     a, b = load(dir_a), load(dir_b)
     varied_a, varied_b = _varied(a), _varied(b)
     if set(varied_a) != set(varied_b):
@@ -145,7 +148,6 @@ def compare_sweeps(dir_a: str | Path, dir_b: str | Path, out: str | Path) -> Pat
                     or np.isfinite(b[c].to_numpy(float)).any())]  # fmt: skip
     if not metrics:
         raise CompareError(f"{dir_a} and {dir_b} share no metric with a value")
-    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paired = same_members(a, b, varied_a)
     rows = _metric_rows(a, b, metrics, paired)

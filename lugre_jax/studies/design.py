@@ -36,6 +36,7 @@ from ..config_io import (
 )
 from ..model.params import ALL_NAMES, Params, suggest
 from ..model.steady import steady_velocity
+from ..paths import check_output_dir
 from ..solver.member import run_member
 from ..solver.settings import SolverSettings
 
@@ -341,7 +342,9 @@ def _kind_module(kind: str):
 
 
 def run_design(config, out_dir: str | Path) -> dict[str, Any]:
-    """Run a design study; write DIR/design.json and plots; return the summary."""
+    """Run a design study; write DIR/design.json and plots; return the summary
+    (`PathError` first where `out_dir` cannot be written)."""
+    check_output_dir(out_dir)
     if config.kind in _KIND_MODULES:
         return _kind_module(config.kind).run(config, out_dir)
     out = Path(out_dir)

@@ -23,6 +23,7 @@ from ..config_io import (
     parse_base,
     parse_simulation,
     read_toml,
+    readable,
     strings,
 )
 from ..model.names import ALL_NAMES, DEFAULTS, SIGNS, suggest
@@ -436,8 +437,7 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
         if not isinstance(sweep.get("file"), str) or not sweep["file"]:
             raise ConfigError(path, "sweep.file", "method = 'table' needs file = 'points.csv'")
         table_path = (path.parent / sweep["file"]).resolve()
-        if not table_path.is_file():
-            raise ConfigError(path, "sweep.file", f"table file not found: {table_path}")
+        readable(path, "sweep.file", table_path)
         table_file = str(table_path)
         table_sha = hashlib.sha256(table_path.read_bytes()).hexdigest()
     elif not specs:

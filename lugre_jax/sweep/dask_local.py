@@ -26,6 +26,7 @@ import subprocess
 import sys
 
 from ..errors import UsageError
+from ..paths import input_file_problem
 from ..runtime import worker_environment
 from .processes import MAX_RESPAWNS, core_of, die_with_parent, pin_to, zygote_main
 
@@ -71,8 +72,8 @@ def tls_config(ca_file: str | None, cert: str | None, key: str | None) -> dict[s
     `SchedulerError`, named."""
     given = {"ca_file": ca_file, "cert": cert, "key": key}
     for name, path in given.items():
-        if path is not None and not os.path.isfile(path):
-            raise SchedulerError(f"{TLS_FLAGS[name]} {path}: no such file")
+        if path is not None and (problem := input_file_problem(path)):
+            raise SchedulerError(f"{TLS_FLAGS[name]} {path}: {problem}")
     if all(path is None for path in given.values()):
         return {}
     settings: dict[str, object] = {"distributed.comm.require-encryption": True}
