@@ -7,15 +7,18 @@ import pytest
 from lugre_jax import cli
 from lugre_jax.errors import InputError, UsageError
 from lugre_jax.model.names import ParameterError
+from lugre_jax.paths import PathError
 from lugre_jax.sweep.config import ConfigError
 from lugre_jax.sweep.dask_local import SchedulerError
+from lugre_jax.sweep.results import NotASweep
 from lugre_jax.sweep.size import SizeError
-from lugre_jax.sweep.store import StoreError
+from lugre_jax.sweep.store import DamagedFile, StoreError
 from lugre_jax.uq.copula import CorrelationError
 from lugre_jax.uq.distributions import DistributionError
 
 PROJECT_ERRORS = [ParameterError, ConfigError, DistributionError, CorrelationError,
-                  StoreError, SizeError, SchedulerError]  # fmt: skip
+                  StoreError, SizeError, SchedulerError, PathError, DamagedFile,
+                  NotASweep]  # fmt: skip
 
 
 @pytest.mark.parametrize("error", PROJECT_ERRORS)

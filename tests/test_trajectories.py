@@ -87,6 +87,32 @@ def test_opened_lazily_with_the_members_coordinates(swept):
     assert names == sorted(p.name for p in result.store.part_files())
 
 
+def test_every_variable_and_coordinate_has_units_and_a_long_name(swept):
+    result, ds, _ = swept
+    for name in [*ds.data_vars, *ds.coords]:
+        assert ds[name].attrs.get("units") and ds[name].attrs.get("long_name"), name
+    # SI, as the table: a derivative in units of its variable per unit of its parameter.
+    expected = {"v": "m/s", "p2": "Pa", "t": "s", "m": "kg", "d_v_d_m": "(m/s)/kg",
+                "d_p2_d_C": "Pa/(m^3/(s*Pa^0.5))", "d_x_d_m": "m/kg", "v_plateau": "m/s",
+                "t_end": "s", "member": "-"}  # fmt: skip
+    assert {k: ds[k].attrs["units"] for k in expected} == expected
+    assert ds["v"].attrs["long_name"] == "piston velocity"
+    assert ds["d_v_d_m"].attrs["long_name"] == "d(piston velocity)/d(load mass (steel plates))"
+
+
+def test_the_members_metrics_are_coordinates(swept):
+    """The fastest member picked without a join: its metrics ride along `member`."""
+    result, ds, _ = swept
+    table = result.table.set_index("member").loc[ds["member"].values]
+    for name in ("v_plateau", "v_peak", "t_peak", "p2_peak", "x_end", "t_settle", "m", "C"):
+        assert ds[name].dims == ("member",)
+        np.testing.assert_array_equal(ds[name].values, table[name].to_numpy())
+    fastest = ds.isel(member=int(ds.v_plateau.argmax("member")))
+    assert int(fastest["member"]) == int(result.table.loc[result.table["v_plateau"].idxmax(),
+                                                          "member"])  # fmt: skip
+    assert float(fastest["v_plateau"]) == result.table["v_plateau"].max()
+
+
 def test_values_equal_simulate_on_the_same_steps(swept):
     result, ds, _ = swept
     ends = 0

@@ -130,6 +130,37 @@ DESCRIPTIONS: dict[str, str] = {
     "p_reg": "pressure regularization: sqrt(p) ~ p/(p^2 + p_reg^2)^(1/4)",
 }
 
+# What every other column is, for labelled outputs (the trajectory Dataset's `long_name`).
+OUTPUT_DESCRIPTIONS: dict[str, str] = {
+    "t": "time", "x": "piston travel", "v": "piston velocity", "a": "piston acceleration",
+    "z": "bristle deflection", "p2": "rod-chamber pressure", "F": "friction force",
+    "Q": "flow through the throttle", "member": "member id", "status": "run's status",
+    "num_steps": "solver steps", "pass": "solver pass", "v_plateau": "plateau velocity",
+    "settled": "settled by t1", "v_peak": "peak velocity", "t_peak": "time of peak velocity",
+    "p2_peak": "peak rod-chamber pressure", "p2_plateau": "plateau rod-chamber pressure",
+    "F_plateau": "plateau friction force", "x_end": "travel at the end of the run",
+    "t_end": "time the run ended", "t_settle": "settling time (2 % band)",
+    "t_gate": "travel time between gates", "v_gate": "mean velocity between gates",
+    "overshoot": "velocity overshoot, v_peak/v_plateau - 1",
+}  # fmt: skip
+
+
+def long_name(column: str) -> str:
+    """What `column` is, in words: 'piston velocity', 'd(piston velocity)/d(load mass
+    (steel plates))' for a derivative, 'elasticity of ...' for an elasticity; the name
+    itself where none is known."""
+    base = _gate_base(column)
+    known = {**DESCRIPTIONS, **OUTPUT_DESCRIPTIONS}
+    if base in known:
+        gate = column[len(base) :]
+        return known[base] + (f" {gate}" if gate else "")
+    if column.startswith("d_") and "_d_" in column[2:]:
+        metric, _, param = column[2:].rpartition("_d_")
+        return f"d({long_name(metric)})/d({long_name(param)})"
+    if column.startswith("e_") and (parts := _split_elasticity(column[2:])):
+        return f"elasticity of {long_name(parts[0])} to {long_name(parts[1])}"
+    return column
+
 
 # Table 1 of the paper (SI units), and the regularization constants (ours).
 DEFAULTS: dict[str, float] = {

@@ -22,7 +22,9 @@ import pandas as pd
 
 from .. import plots
 from ..model.names import ALL_NAMES, DEFAULTS, is_metric, unit_for_people
+from ..paths import check_output_dir
 from ..solver.columns import derivative_name, elasticity_name
+from ..sweep.results import check, load
 from ..sweep.store import GLOBAL_SENSITIVITY
 from ..uq import summary as uq_summary
 from . import fan_charts
@@ -116,7 +118,7 @@ def _open(root: Path) -> _Sweep:
                 wanted += [derivative_name(m, p), elasticity_name(m, p)]
     # Only the columns shown: a dataset too large for memory has many more.
     columns = [c for c in dict.fromkeys(wanted) if c in available]
-    table = pd.read_parquet(results, columns=columns)
+    table = load(root, columns)  # a damaged page named, not pyarrow's traceback
     params = config.get("params") or {}
     log_names = tuple(name for name, entry in params.items()
                       if "log" in (entry.get("scale"), entry.get("dist", "")[:3]))  # fmt: skip
@@ -382,7 +384,10 @@ SECTIONS = (_ended_section, _metrics_section, _uncertainty_sections, _sensitivit
 def write_report(sweep_dir: str | Path) -> Path:
     """Write DIR/report/report.md with its PNGs and CSV tables; return the Markdown path.
 
-    Raises FileNotFoundError where DIR holds no finished sweep."""
+    Raises `results.NotASweep` (a FileNotFoundError) where DIR holds no finished sweep,
+    `DamagedFile` where a file it reads is damaged, before anything is written."""
+    check(sweep_dir)
+    check_output_dir(Path(sweep_dir) / "report", "report's directory")
     sweep = _open(Path(sweep_dir))
     out = sweep.root / "report"
     out.mkdir(exist_ok=True)

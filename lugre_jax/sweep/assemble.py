@@ -8,6 +8,7 @@ the partitioned dataset `results/`, part by part.
 
 from __future__ import annotations
 
+import os
 from collections import Counter
 
 import numpy as np
@@ -21,7 +22,7 @@ from ..solver.columns import (
     metric_names,
 )
 from ..solver.status import labels
-from . import sampling
+from . import sampling, trajectories
 from .config import SweepConfig
 from .size import Sizing
 from .store import SweepStore, read_checked, write_table, writing
@@ -60,19 +61,59 @@ def set_aside_damaged(store: SweepStore, config: SweepConfig, members: int) -> l
     its members are solved again; return a line for each."""
     expected = set(part_columns(config))
     lines = []
+    for path in (store.results_path, store.run_path, store.global_path):
+        if path.is_dir():  # what the sweep writes again at its end cannot replace a directory
+            moved = store.set_aside(path)
+            lines.append(f"{path}: a directory, not a file; moved to {moved.name}, written "
+                         "again")  # fmt: skip
+    saved = _saved_mask(store, config, members)
     for path in store.part_files():
         table, reason = read_checked(path)  # every page: a part is small
         if reason is None and (missing := sorted(expected - set(table.column_names))):
             reason = f"not a part of this sweep (no column {missing[0]})"
-        if reason is None and len(table):
-            member = table["member"].to_numpy()
-            if member.min() < 0 or member.max() >= members:
-                reason = f"not a part of this sweep (members beyond 0..{members - 1})"
-        if reason is not None:
+        member = table["member"].to_numpy() if reason is None else None
+        if reason is None and len(member) and (member.min() < 0 or member.max() >= members):
+            reason = f"not a part of this sweep (members beyond 0..{members - 1})"
+        if reason is None and saved is not None:
+            lines += _set_aside_trajectories(store, config, path, member[saved[member]])
+        elif reason is not None:
             moved = store.set_aside(path)
             lines.append(f"{path}: {reason}; moved to {moved.name}, its members are solved "
                          "again")  # fmt: skip
     return lines
+
+
+def _saved_mask(store: SweepStore, config: SweepConfig, members: int) -> np.ndarray | None:
+    """Which members have their trajectories saved (None: no `[output]`). A file where
+    the trajectories' directory should be is set aside first: its parts are solved again."""
+    if config.output is None:
+        return None
+    directory = store.trajectories_dir
+    if directory.exists() and not directory.is_dir():
+        store.set_aside(directory)
+    ids = config.output.saved(members, config.path)
+    mask = np.ones(members, bool) if ids is None else np.zeros(members, bool)
+    if ids is not None:
+        mask[ids] = True
+    return mask
+
+
+def _set_aside_trajectories(store: SweepStore, config: SweepConfig, part, saved) -> list[str]:
+    """Set the part `part` aside, with its trajectory file, where that file is missing or
+    is not the trajectories of the part's saved members `saved`: the part's members are
+    solved again, rows and trajectories (each is saved once). Returns a line, or none."""
+    if not len(saved):
+        return []
+    output, sens = config.output, config.sensitivity
+    path = store.trajectories_dir / part.name
+    names = output.names(sens.wrt if sens is not None else ())
+    reason = trajectories.file_problem(path, saved, names, len(output.times))
+    if reason is None:
+        return []
+    if os.path.lexists(path):
+        store.set_aside(path)
+    moved = store.set_aside(part)
+    return [f"{path}: {reason}; its part moved to {moved.name}, its members are solved again"]
 
 
 def _finish(columns: dict[str, np.ndarray], config: SweepConfig, pass_name: str) -> dict:

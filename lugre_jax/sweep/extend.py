@@ -55,7 +55,7 @@ def grown(config: SweepConfig, store: SweepStore, added: int) -> SweepConfig:
     members = sampling.count(current)
     if not store.manifest_path.exists() or not store.run_path.exists():
         raise StoreError(f"{store.root} holds no finished sweep to extend (run it first)")
-    manifest = json.loads(store.manifest_path.read_text())
+    manifest = store.manifest()
     if manifest.get("config_sha256") != current.sha256():
         raise StoreError(f"{store.root} holds a sweep of a different config; --extend needs "
                          "the config it was run with")  # fmt: skip
@@ -69,7 +69,7 @@ def grown(config: SweepConfig, store: SweepStore, added: int) -> SweepConfig:
 def record(store: SweepStore, before: SweepConfig, after: SweepConfig) -> None:
     """DIR's manifest made that of the grown sweep (under DIR's lock), with the sizes it
     had before each extension (`grown_from`, for the convergence table)."""
-    previous = json.loads(store.manifest_path.read_text())
+    previous = store.manifest()
     atomic_write_json(store.manifest_path, {
         "config_sha256": after.sha256(), "members": sampling.count(after),
         "config": after.resolved(),

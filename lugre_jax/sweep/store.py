@@ -16,7 +16,11 @@ Layout of DIR:
   pandas, pyarrow and Dask read as one table (`pd.read_parquet("DIR/results")`);
 - `run.json`, `plots/`, `global_sensitivity.json` (when asked for);
 - `trajectories/`: the saved trajectories, where `[output]` asks for them (one file per
-  part, of the same name: `trajectories.py`).
+  part, of the same name: `trajectories.py`); a damaged one is set aside on `--resume`
+  with its part, and its members are solved again.
+
+Every file is checked where it is read: a reader names a damaged one (`DamagedFile`,
+exit code 2), never a parser's traceback.
 
 Parts are written with pyarrow directly: this process needs neither pandas nor JAX until
 the table is assembled.
@@ -36,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import UsageError
+from ..paths import output_dir_problem
 from ..runtime import atomic_path, write_atomic
 
 PASSES = ("main", "retry")  # a member's row from a later pass replaces its earlier one
@@ -44,6 +49,37 @@ GLOBAL_SENSITIVITY = "global_sensitivity.json"  # Sobol/Morris indices, where as
 
 class StoreError(UsageError):
     """The output directory cannot be used as asked (exit code 2)."""
+
+
+class DamagedFile(UsageError, ValueError):
+    """A file of a sweep's DIR cannot be read (cut short, emptied, overwritten, deleted, a
+    directory in its place): named, with how to rebuild it (exit code 2)."""
+
+
+RESUME_HINT = "`lugre-jax sweep CONFIG --out {root} --resume` (resume=True) solves it again"
+
+
+def damaged(path: Path, reason: str, root: Path | None = None) -> DamagedFile:
+    """`DamagedFile` naming `path` and `reason`; with how to rebuild it from `root`."""
+    hint = f"; {RESUME_HINT.format(root=root)}" if root is not None else ""
+    return DamagedFile(f"{path}: {reason}{hint}")
+
+
+def read_json(path: Path, root: Path | None = None) -> dict[str, Any]:
+    """The JSON object in `path`, or `DamagedFile` naming it (`root`: the sweep to resume
+    to rebuild it). A missing file is `FileNotFoundError`, for the caller to word."""
+    if not os.path.lexists(path):
+        raise FileNotFoundError(f"{path} not found")
+    try:
+        data = json.loads(path.read_text())
+    except IsADirectoryError:
+        raise damaged(path, "damaged: a directory, not a JSON file", root) from None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise damaged(path, f"damaged, not a readable JSON file ({reason})", root) from None
+    if not isinstance(data, dict):
+        raise damaged(path, "damaged, not a JSON object", root)
+    return data
 
 
 class WriteFailed(Exception):
@@ -80,15 +116,18 @@ def write_table(path: Path, columns: dict[str, np.ndarray]) -> None:
         pq.write_table(pa.table(columns), tmp)
 
 
-def read_checked(path: Path, *, footer: bool = False) -> tuple[Any, str | None]:
+def read_checked(path: Path, *, footer: bool = False,
+                 columns: list[str] | None = None) -> tuple[Any, str | None]:  # fmt: skip
     """(the parquet file `path` as a pyarrow table, None), or (None, why it cannot be read,
     in a few words). `footer`: read its metadata only (enough for a truncated file or one
-    that is not parquet), not every page."""
+    that is not parquet), not every page; `columns`: read only those."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    if not os.path.lexists(path):
+        return None, "missing"
     try:
-        return (pq.read_metadata(path) if footer else pq.read_table(path)), None
+        return (pq.read_metadata(path) if footer else pq.read_table(path, columns=columns)), None
     except (OSError, pa.ArrowException) as exc:  # ArrowInvalid: no parquet magic bytes, ...
         return None, f"damaged, not a readable parquet file ({str(exc).splitlines()[0]})"
 
@@ -99,11 +138,10 @@ DAMAGED = ".damaged"
 
 def check_target(root: Path) -> None:
     """Refuse an output path that cannot be a sweep directory, before any work."""
-    if root.exists() and not root.is_dir():
+    if os.path.lexists(root) and not root.is_dir():
         raise StoreError(f"{root} exists and is not a directory; choose another --out")
-    parent = next((p for p in (root, *root.parents) if p.exists()), Path("."))
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise StoreError(f"{root}: cannot write in {parent} (permission denied)")
+    if problem := output_dir_problem(root):
+        raise StoreError(f"{root}: {problem}")
 
 
 # What a sweep and its report draw: a directory holding only these folders (the main job's
@@ -136,7 +174,7 @@ class SweepStore:
         sweep is to be discarded (`discard`, once DIR is locked)."""
         check_target(self.root)
         used = self.manifest_path.exists() or self.parts_dir.exists()
-        if resume and used and self._same_config(sha256, members):
+        if resume and used and self._same_config(sha256, members, replace):
             return False
         if replace and used:
             self._check_only_own_files()
@@ -151,17 +189,32 @@ class SweepStore:
             return False
         if not self.manifest_path.exists():
             raise StoreError(f"nothing to resume in {self.root} (no manifest.json)")
-        manifest = json.loads(self.manifest_path.read_text())
+        manifest = self.manifest()
         raise StoreError(
             f"{self.root} holds a sweep of a different config "
             f"(sha256 {manifest.get('config_sha256', '?')[:12]}…); resume needs the same "
             "config (--replace starts it over)"
         )
 
-    def _same_config(self, sha256: str, members: int) -> bool:
-        if not self.manifest_path.exists():
+    def manifest(self) -> dict[str, Any]:
+        """DIR's manifest.json; `DamagedFile` where it cannot be read: it alone says which
+        config the parts are of, so a damaged one is not guessed at (`replace` starts
+        over)."""
+        try:
+            return read_json(self.manifest_path)
+        except DamagedFile as exc:
+            raise DamagedFile(f"{exc}; its sweep can only be started over (--replace, "
+                              "replace=True)") from None  # fmt: skip
+
+    def _same_config(self, sha256: str, members: int, replace: bool) -> bool:
+        if not os.path.lexists(self.manifest_path):
             return False
-        manifest = json.loads(self.manifest_path.read_text())
+        try:
+            manifest = self.manifest()
+        except DamagedFile:
+            if replace:  # taken as of another config: replaced
+                return False
+            raise
         return manifest.get("config_sha256") == sha256 and manifest.get("members") == members
 
     def _own_files(self) -> tuple[Path, ...]:
@@ -240,12 +293,14 @@ class SweepStore:
         return sorted(self.parts_dir.glob(pattern))
 
     def done(self, members: int, pass_name: str = "main") -> np.ndarray:
-        """A (members,) bool mask of the members with a saved row in `pass_name`."""
-        import pyarrow.parquet as pq
-
+        """A (members,) bool mask of the members with a saved row in `pass_name` (in a part
+        that can be read: the others are set aside on `--resume`)."""
         mask = np.zeros(members, bool)
         for path in self.part_files(pass_name):
-            mask[pq.read_table(path, columns=["member"])["member"].to_numpy()] = True
+            table, reason = read_checked(path, columns=["member"])
+            if reason is None:
+                member = table["member"].to_numpy()
+                mask[member[(member >= 0) & (member < members)]] = True
         return mask
 
     def set_aside(self, path: Path) -> Path:

@@ -17,7 +17,9 @@ NaN after a member's run ended (the end of the stroke, its step budget). Each fi
 the members of one table part and has that part's name: it is written just before the
 part, so a part's trajectories are on disk whenever the part is, and a trajectory file
 without its part (a run interrupted between the two) is removed on `--resume`, its
-members solved again. Each file's footer lists its members (`MEMBERS_KEY`), so that
+members solved again; a file that cannot be read, or is missing where its part holds
+saved members, is set aside with its part (`assemble.set_aside_damaged`), whose members
+are solved again. Each file's footer lists its members (`MEMBERS_KEY`), so that
 `results.open_trajectories` indexes 100,000 members without reading them.
 """
 
@@ -33,6 +35,7 @@ import numpy as np
 
 from .. import defaults
 from ..config_io import ConfigError, check_keys, number
+from ..solver.columns import derivative_name
 from ..solver.saveat import VARIABLES
 
 OUTPUT_KEYS = ("times", "trajectories", "variables", "sensitivities", "seed")
@@ -64,6 +67,20 @@ class Output:
         if isinstance(self.trajectories, tuple):
             out["trajectories"] = list(self.trajectories)
         return out
+
+    def names(self, wrt: tuple[str, ...]) -> list[str]:
+        """The value columns of a trajectory file: each variable, then its derivatives."""
+        derivatives = wrt if self.sensitivities else ()
+        return [*self.variables,
+                *(derivative_name(v, p) for v in self.variables for p in derivatives)]  # fmt: skip
+
+    @classmethod
+    def from_resolved(cls, resolved: dict[str, Any]) -> Output:
+        """The `Output` whose `resolved()` this is (as run.json and the manifest hold it)."""
+        which = resolved["trajectories"]
+        return cls(**{**resolved, "times": tuple(resolved["times"]),
+                      "variables": tuple(resolved["variables"]),
+                      "trajectories": tuple(which) if isinstance(which, list) else which})
 
     def saved(self, members: int, path="<config>") -> np.ndarray | None:
         """The ids of the saved members of a sweep of `members` (None: all), sorted;
@@ -213,6 +230,31 @@ def write(path: Path, member: np.ndarray, times: np.ndarray, data: dict[str, np.
             pq.write_table(table, tmp)
 
 
+def file_problem(path: Path, members: np.ndarray, names: list[str],
+                 n_times: int) -> str | None:  # fmt: skip
+    """Why `path` is not a whole trajectory file of `members` (any order) with the value
+    columns `names` on `n_times` times, in a few words (None: it is). Reads every page:
+    a file is a table part's size."""
+    from .store import read_checked
+
+    table, reason = read_checked(path)
+    if reason is not None:
+        return reason
+    metadata = table.schema.metadata or {}
+    try:
+        listed = np.asarray(json.loads(metadata[MEMBERS_KEY]), np.int64)
+        times = int(metadata[TIMES_KEY])
+    except (KeyError, ValueError, TypeError):
+        return "damaged, not a trajectory file of lugre_jax (no list of its members)"
+    if missing := [n for n in ("member", "t", *names) if n not in table.column_names]:
+        return f"not a trajectory file of this sweep (no column {missing[0]})"
+    if times != n_times or table.num_rows != len(listed) * n_times:
+        return f"damaged: {table.num_rows} rows, not {len(listed)} members × {n_times} times"
+    if sorted(listed.tolist()) != sorted(np.asarray(members).tolist()):
+        return "not the trajectories of its part's members"
+    return None
+
+
 def drop_orphans(root: Path) -> list[Path]:
     """Remove the trajectory files whose table part is not there (a run interrupted
     between the two writes, or a part set aside as damaged): their members are solved
@@ -220,9 +262,14 @@ def drop_orphans(root: Path) -> list[Path]:
     directory = root / DIRECTORY
     if not directory.is_dir():
         return []
+    from .store import SweepStore
+
     removed = []
     for path in sorted(directory.glob("*.parquet")):
         if not (root / "parts" / path.name).exists():
-            path.unlink()
+            if path.is_dir():  # not a file of ours: kept aside
+                SweepStore(root).set_aside(path)
+            else:
+                path.unlink()
             removed.append(path)
     return removed
