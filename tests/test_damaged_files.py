@@ -141,6 +141,7 @@ def test_a_file_in_place_of_the_trajectories_directory_is_solved_again(finished,
     assert _listed(out) == list(range(MEMBERS))
     np.testing.assert_allclose(lj.open_trajectories(out)["v"].values, reference["v"].values,
                                rtol=1e-13, equal_nan=True)  # fmt: skip
+    assert _sweep(config, out, "--replace") == 0  # what was set aside is the sweep's own
 
 
 def _readers(out: Path, tmp_path: Path):

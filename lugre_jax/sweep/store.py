@@ -223,12 +223,15 @@ class SweepStore:
                 self.run_path, self.global_path, self.trajectories_dir)  # fmt: skip
 
     def _check_only_own_files(self, own: tuple[Path, ...] | None = None) -> None:
-        """Refuse a DIR that holds anything but a sweep's own files (`own`), its figure
-        folders and its lock: nothing of anyone else's is overwritten or removed."""
+        """Refuse a DIR that holds anything but a sweep's own files (`own`, and those of
+        them set aside as damaged), its figure folders and its lock: nothing of anyone
+        else's is overwritten or removed."""
         own = self._own_files() if own is None else own
+        set_aside = tuple(p.name + DAMAGED for p in own)
         if self.root.exists() and any(
             entry not in own and entry != self.lock_path
             and not (entry.is_dir() and entry.name in FIGURE_DIRS)
+            and not entry.name.startswith(set_aside)
             for entry in self.root.iterdir()
         ):  # fmt: skip
             raise StoreError(f"{self.root} exists and is not empty; choose another --out")
