@@ -3,8 +3,9 @@
 From the bottom up (a module may import its own layer and those below it):
 
 - base: `_lazy`, `runtime`, `errors` and `checks` (a user's values checked, wherever they
-  came from), `defaults` (plain data), `compiled` and `cache` (exports and the
-  compilation cache: they know nothing of the model)
+  came from), `paths` (checks of the paths users give), `defaults` (plain data),
+  `compiled` and `cache` (exports and the compilation cache: they know nothing of
+  the model)
 - model: `model/`
 - uq: `uq/` (distributions of inputs, copulas, summaries)
 - solver: `solver/`
@@ -37,7 +38,7 @@ PACKAGE = "lugre_jax"
 ROOT = Path(__file__).resolve().parents[1] / PACKAGE
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("base", ("_lazy", "runtime", "errors", "checks", "defaults", "compiled", "cache")),
+    ("base", ("_lazy", "runtime", "errors", "checks", "paths", "defaults", "compiled", "cache")),
     ("model", ("model",)),
     ("uq", ("uq",)),
     ("solver", ("solver",)),

@@ -24,6 +24,7 @@ from ...config_io import (
     number,
     parameter_tables,
     parse_shared,
+    readable,
 )
 from ...model.names import ALL_NAMES, DEFAULTS, physical_problems, suggest
 from ...solver.columns import NOT_DIFFERENTIABLE, metric_names
@@ -254,6 +255,7 @@ def _csv_observations(path, data: str, settings: SolverSettings, priors) -> Obse
 
     file = (Path(path).parent / data).resolve()
     key = "design.data"
+    readable(path, key, file)
     try:
         table = pd.read_csv(file)
     except FileNotFoundError:
