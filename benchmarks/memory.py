@@ -60,7 +60,7 @@ def high_water_kb(pid: int) -> int | None:
 
 def descendants(root: int) -> set[int]:
     """The pids of every living process descended from `root`."""
-    from lugre_jax.sweep.processes import parent_pid
+    from lugre_jax.execution.processes import parent_pid
 
     parents = {int(e.name): parent_pid(int(e.name))
                for e in Path("/proc").iterdir() if e.name.isdigit()}  # fmt: skip

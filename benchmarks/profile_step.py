@@ -205,7 +205,7 @@ def path_cost(settings, members: dict, width: int, batching: str, repeats: int) 
     """ns per lane-iteration of a worker's session on `members` (see the docstring)."""
     from lugre_jax.model.names import DEFAULTS
     from lugre_jax.sweep.queue import predicted_cost
-    from lugre_jax.sweep.session import Rows, Session, SessionSpec
+    from lugre_jax.execution.session import Rows, Session, SessionSpec
 
     n = len(next(iter(members.values())))
     order = np.argsort(-predicted_cost(members, DEFAULTS, n), kind="stable")

@@ -42,7 +42,7 @@ imported = time.perf_counter()
 import json, pickle, sys
 from lugre_jax import compiled
 from lugre_jax.runtime import configure
-from lugre_jax.sweep.session import Session
+from lugre_jax.execution.session import Session
 
 configure()
 with open(sys.argv[1], "rb") as f:

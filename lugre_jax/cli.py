@@ -252,7 +252,7 @@ def cmd_reproduce(args) -> int:
 def cmd_sweep(args) -> int:
     local = None
     if args.scheduler is not None:
-        from .sweep.dask_local import start_local
+        from .execution.dask_local import start_local
 
         # local:N's workers before anything else: their zygote's imports (distributed,
         # JAX) are the longest step of its start-up. It reaches out to nothing.
@@ -327,7 +327,7 @@ def _tls(args):
     a no-op without them."""
     import contextlib
 
-    from .sweep.dask_local import tls_config
+    from .execution.dask_local import tls_config
 
     settings = tls_config(args.tls_ca_file, args.tls_cert, args.tls_key)
     if not settings:
@@ -401,7 +401,7 @@ def cmd_worker(args) -> int:
     of its own (`dask_preload`). This process becomes it (exec), so signals sent to it
     reach the worker."""
     from .runtime import PIN_VARIABLE, worker_environment
-    from .sweep.dask_local import TLS_FLAGS, interface_toward
+    from .execution.dask_local import TLS_FLAGS, interface_toward
 
     # ADDRESS takes everything after it (argparse's REMAINDER, which drops a `--` right
     # after it): this command's own options among them are its own, the rest and all
@@ -422,7 +422,7 @@ def cmd_worker(args) -> int:
     host = None if told else interface_toward(args.scheduler)
     command = [sys.executable, "-m", "distributed.cli.dask_worker", args.scheduler,
                "--nthreads", "1", "--nworkers", str(args.nworkers),
-               "--preload", "lugre_jax.sweep.dask_preload", *tls,
+               "--preload", "lugre_jax.execution.dask_preload", *tls,
                *(["--host", host] if host else []), *extra]  # fmt: skip
     pin = {PIN_VARIABLE: "0"} if args.no_pin else {}
     os.execve(sys.executable, command, {**os.environ, **worker_environment(), **pin})
@@ -670,7 +670,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except Exception as exc:
         from .sweep.engine import SweepInterrupted
-        from .sweep.executors import SweepFailed
+        from .execution.executors import SweepFailed
         from .sweep.store import WriteFailed
 
         if isinstance(exc, SweepInterrupted):

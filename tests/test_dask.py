@@ -20,8 +20,8 @@ from distributed import Client, Security
 from lugre_jax.runtime import SOLVER_XLA_FLAGS
 from lugre_jax.studies.sweep_outputs import run_sweep
 from lugre_jax.sweep import load_config
-from lugre_jax.sweep.dask_executor import DaskExecutor, SchedulerError
-from lugre_jax.sweep.executors import InProcess
+from lugre_jax.execution.dask_executor import DaskExecutor, SchedulerError
+from lugre_jax.execution.executors import InProcess
 
 DASK = str(Path(sys.executable).with_name("dask"))
 START_TIMEOUT = 120  # s: a cold worker on a loaded 2-core machine; a bound on a hang only
@@ -274,7 +274,7 @@ def test_sweep_survives_killed_worker(config, reference, cluster, tmp_path):
 
 CLAIM = """
 import sys
-from lugre_jax.sweep.dask_preload import claim_core
+from lugre_jax.execution.dask_preload import claim_core
 print(claim_core(sys.argv[1]), flush=True)
 sys.stdin.read()  # holds its core until its stdin closes
 """
@@ -555,7 +555,7 @@ def test_tls_flags_need_a_tls_scheduler(config, tmp_path, capsys):
 
 
 def test_worker_listens_where_it_reaches_the_scheduler():
-    from lugre_jax.sweep.dask_local import interface_toward, parse_scheduler
+    from lugre_jax.execution.dask_local import interface_toward, parse_scheduler
 
     assert interface_toward("tls://127.0.0.1:8786") == "127.0.0.1"
     assert interface_toward("tcp://localhost:8786") in ("127.0.0.1", "::1")
@@ -598,4 +598,4 @@ def test_worker_command_line(monkeypatch, argv, own, dask):
     cli.main(["worker", "tls://127.0.0.1:8786", *argv])
     nworkers = "2" if "--nworkers" in argv else "1"
     assert ran[0][3:] == ["tls://127.0.0.1:8786", "--nthreads", "1", "--nworkers", nworkers,
-                          "--preload", "lugre_jax.sweep.dask_preload", *own, *dask]  # fmt: skip
+                          "--preload", "lugre_jax.execution.dask_preload", *own, *dask]  # fmt: skip

@@ -10,10 +10,10 @@ from test_sweep import SMALL, write
 
 from lugre_jax import SolverSettings
 from lugre_jax.solver.status import Status
-from lugre_jax.sweep import faults
+from lugre_jax.execution import faults
 from lugre_jax.sweep.config import load_config
 from lugre_jax.sweep.engine import run_sweep
-from lugre_jax.sweep.executors import (
+from lugre_jax.execution.executors import (
     FAILURES_BEFORE_ISOLATION,
     MAX_ERRORS_IN_A_ROW,
     InProcess,
@@ -21,7 +21,7 @@ from lugre_jax.sweep.executors import (
     Segment,
     SweepFailed,
 )
-from lugre_jax.sweep.session import Rows, SessionSpec
+from lugre_jax.execution.session import Rows, SessionSpec
 
 SPEC = SessionSpec(SolverSettings(t1=1.0), base=())
 

@@ -8,6 +8,8 @@ From the bottom up (a module may import its own layer and those below it):
 - uq: `uq/` (distributions of inputs, copulas, summaries)
 - solver: `solver/`
 - config: `config_io` (what every TOML config shares: sweeps and design studies)
+- execution: `execution/` (sessions, executors, worker processes, Dask: where segments of
+  members are solved; it knows no sweep config and no store)
 - sweep: `sweep/` (it draws nothing: `run_sweep` returns the table and run facts)
 - api: the package's `__init__` (which re-exports the model's and the solver's API, and
   the readers of a finished sweep)
@@ -41,6 +43,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("uq", ("uq",)),
     ("solver", ("solver",)),
     ("config", ("config_io",)),
+    ("execution", ("execution",)),
     ("sweep", ("sweep",)),
     ("api", ("",)),  # "": the package's __init__
     ("plots", ("plots",)),

@@ -12,7 +12,7 @@ import pytest
 from lugre_jax import cli
 from lugre_jax.compiled import source_tag
 from lugre_jax.model.names import unit
-from lugre_jax.sweep import progress
+from lugre_jax.execution import progress
 
 
 @pytest.mark.parametrize(("typed", "meant"), [("mass", "m"), ("stiffness", "sigma0"),

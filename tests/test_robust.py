@@ -11,7 +11,7 @@ from lugre_jax import cli
 from lugre_jax.studies import robust
 from lugre_jax.studies.design import load_design, run_design
 from lugre_jax.sweep import members
-from lugre_jax.sweep.executors import InProcess
+from lugre_jax.execution.executors import InProcess
 
 CLOSED_FORM = """
 [design]

@@ -9,7 +9,7 @@ import lugre_jax as lj
 from lugre_jax import cli
 from lugre_jax.studies.sweep_outputs import run_sweep
 from lugre_jax.sweep import load_config
-from lugre_jax.sweep.executors import InProcess
+from lugre_jax.execution.executors import InProcess
 
 GLOBAL = """
 [sweep]

@@ -18,9 +18,9 @@ import lugre_jax as lj
 from lugre_jax import cli
 from lugre_jax.studies.sweep_outputs import run_sweep
 from lugre_jax.sweep import ConfigError, load_config, members
-from lugre_jax.sweep.executors import InProcess
+from lugre_jax.execution.executors import InProcess
 from lugre_jax.sweep.store import StoreError
-from lugre_jax.sweep.workers import READY_WAIT
+from lugre_jax.execution.workers import READY_WAIT
 
 SMALL = """
 [sweep]
@@ -521,7 +521,7 @@ def test_members_are_generated_block_by_block_as_at_once(small_config):
 
 def _children(pid: int) -> list[int]:
     """The live child processes of `pid` (from /proc)."""
-    from lugre_jax.sweep.processes import parent_pid
+    from lugre_jax.execution.processes import parent_pid
 
     return [int(e.name) for e in Path("/proc").iterdir()
             if e.name.isdigit() and parent_pid(int(e.name)) == pid]  # fmt: skip
@@ -531,7 +531,7 @@ def _children(pid: int) -> list[int]:
 def test_pool_workers_are_forked_and_all_end():
     """The pool's workers are forked from one process that imported JAX (once), and none
     of the three outlives `close`; a killed worker's replacement is a process of its own."""
-    from lugre_jax.sweep.workers import WorkerPool
+    from lugre_jax.execution.workers import WorkerPool
 
     before = set(_children(os.getpid()))
     pool = WorkerPool(2)

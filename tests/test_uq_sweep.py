@@ -16,7 +16,7 @@ from lugre_jax import cli
 from lugre_jax.studies.report import write_report
 from lugre_jax.studies.sweep_outputs import run_sweep
 from lugre_jax.sweep import load_config, members
-from lugre_jax.sweep.executors import InProcess
+from lugre_jax.execution.executors import InProcess
 
 UNCERTAIN = """
 [sweep]

@@ -40,7 +40,7 @@ def engine(members: dict, settings, batching: str = "slots", sensitivity=None, w
     from ..model.names import DEFAULTS
     from ..solver.status import Status
     from ..sweep import queue
-    from ..sweep.session import Rows, Session, SessionSpec
+    from ..execution.session import Rows, Session, SessionSpec
 
     n = len(next(iter(members.values())))
     spec = SessionSpec(settings=settings, base=(), sensitivity=sensitivity, batching=batching,

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import UsageError
-from ..sweep import processes
+from ..execution import processes
 
 # Per-draw arrays, joined along the chain axis; the scalars below add up.
 _PER_CHAIN = ("z", "lp", "diverging", "n_steps", "tree_depth", "acceptance_rate", "energy",

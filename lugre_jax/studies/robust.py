@@ -51,8 +51,8 @@ from ..solver.columns import (
 )
 from ..sweep import queue, sampling
 from ..sweep.config import SweepConfig, parse_config
-from ..sweep.executors import IN_FLIGHT
-from ..sweep.session import Rows, SessionSpec
+from ..execution.executors import IN_FLIGHT
+from ..execution.session import Rows, SessionSpec
 from ..sweep.uncertainty import json_safe
 from ..uq import summary as uq_summary
 

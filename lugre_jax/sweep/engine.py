@@ -25,10 +25,10 @@ from . import queue as queue_mod
 from . import sampling, trajectories, uncertainty
 from .assemble import assemble, set_aside_damaged
 from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
-from .executors import IN_FLIGHT, Executor, InProcess
-from .progress import Progress
+from ..execution.executors import IN_FLIGHT, Executor, InProcess
+from ..execution.progress import Progress
 from .provenance import provenance
-from .session import Rows, SessionSpec
+from ..execution.session import Rows, SessionSpec
 from .size import check_size
 from .store import SweepStore
 
@@ -164,12 +164,12 @@ def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | N
     its solve at once. `local`: the workers of `local:N` if started already
     (`dask_local.start_local`)."""
     if scheduler is not None:
-        from .dask_local import start_local
+        from ..execution.dask_local import start_local
 
         # local:N's workers start first: their zygote imports distributed and JAX meanwhile.
         local = local if local is not None else start_local(scheduler)
         try:
-            from .dask_executor import DaskExecutor  # distributed: ~1 s to import
+            from ..execution.dask_executor import DaskExecutor  # distributed: ~1 s to import
         except BaseException:
             if local is not None:
                 local.close()
@@ -177,7 +177,7 @@ def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | N
         return DaskExecutor(scheduler, cache_dir=cache_dir, workers=local, spec=spec)
     if workers == 0:
         return InProcess()
-    from .workers import WorkerPool
+    from ..execution.workers import WorkerPool
 
     return WorkerPool(workers, cache_dir, spec=spec)
 

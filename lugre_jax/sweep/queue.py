@@ -16,7 +16,7 @@ from collections.abc import Iterable, Iterator
 
 import numpy as np
 
-from .executors import Segment
+from ..execution.executors import Segment
 
 
 def predicted_cost(values: dict[str, np.ndarray], base: dict[str, float], count: int) -> np.ndarray:

@@ -24,7 +24,7 @@ from ..model.names import ALL_NAMES, DEFAULTS
 from ..solver.settings import SolverSettings
 from ..solver.slots import Layout
 from ..solver.status import Status
-from .config import BATCHING
+from ..sweep.config import BATCHING
 
 
 @dataclasses.dataclass(frozen=True)

@@ -396,7 +396,7 @@ class WorkerPool:
                 self._spawn()
 
     def _command(self, *args: str) -> list[str]:
-        return [sys.executable, "-m", "lugre_jax.sweep.workers", *args]
+        return [sys.executable, "-m", "lugre_jax.execution.workers", *args]
 
     def _socket(self) -> tuple[int, socket.socket, socket.socket, int | None]:
         """The next worker's index, both ends of its socket, and its core (if pinned)."""
@@ -419,7 +419,7 @@ class WorkerPool:
         return worker
 
     def _fork(self, workers: int) -> None:
-        """`workers` workers forked by one zygote (`python -m lugre_jax.sweep.workers
+        """`workers` workers forked by one zygote (`python -m lugre_jax.execution.workers
         --fork CACHE_DIR REPORT_FD FD:INDEX:CPU...`)."""
         ends = [self._socket() for _ in range(workers)]
         where = [f"{theirs.fileno()}:{index}:{'' if cpu is None else cpu}"
@@ -438,7 +438,7 @@ class WorkerPool:
             self._register(index, _Forked(self._zygote, slot), ours)
 
     def _spawn(self) -> _Worker:
-        """A worker process of its own (`python -m lugre_jax.sweep.workers FD INDEX
+        """A worker process of its own (`python -m lugre_jax.execution.workers FD INDEX
         CACHE_DIR CPU`, not multiprocessing's spawn: that would import the caller's
         __main__ again), on its end of a socket: a pool's only worker, or a replacement
         for a worker that died."""
@@ -513,7 +513,7 @@ class WorkerPool:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """`python -m lugre_jax.sweep.workers FD INDEX CACHE_DIR CPU`, one worker, or
+    """`python -m lugre_jax.execution.workers FD INDEX CACHE_DIR CPU`, one worker, or
     `... --fork CACHE_DIR REPORT_FD FD:INDEX:CPU...`, a zygote (`WorkerPool` runs them)."""
     argv = sys.argv[1:] if argv is None else argv
     if argv[0] == "--fork":

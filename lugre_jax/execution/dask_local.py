@@ -124,7 +124,7 @@ class LocalWorkers:
         # This process's sys.path, as multiprocessing's spawn passes it: tasks may name
         # functions of modules found only there (a test's, a script's).
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "lugre_jax.sweep.dask_local", str(workers),
+            [sys.executable, "-m", "lugre_jax.execution.dask_local", str(workers),
              json.dumps(sys.path)],
             env={**os.environ, **worker_environment()}, stdin=subprocess.PIPE,
         )  # fmt: skip

@@ -1,6 +1,6 @@
 """A Dask worker preload that sets a worker up to solve lugre-jax sweeps:
 
-    dask worker tcp://SCHEDULER:8786 --nthreads 1 --preload lugre_jax.sweep.dask_preload
+    dask worker tcp://SCHEDULER:8786 --nthreads 1 --preload lugre_jax.execution.dask_preload
 
 (what `lugre-jax worker tcp://SCHEDULER:8786` runs). Imported in the worker process before
 any task, so the environment is in place before JAX and equinox are imported there: one
