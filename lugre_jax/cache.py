@@ -1,13 +1,16 @@
 """The cache directory (`runtime.cache_dir()`): what it holds, by source version, and its
 bound.
 
-Layout:
+Layout (this module owns it: `compiled.py` names its files with the functions below, and
+the regular expressions that read them back are built from the same parts):
 - `exported/NAME-TAG-KEY.jaxexport`: a traced solve (`compiled.py`), TAG the first 12 hex
-  digits of the package source's digest (the source version that traced it), KEY the
-  digest of its static arguments; `.jaxexport.lock` beside it (the turn to trace it), and
-  `NAME-TAG-KEY-HOST.xla`, its executable compiled for a machine (HOST: CPU, XLA flags);
+  digits of the package source's digest (`source_tag`: the source version that traced
+  it), KEY 32 of the digest of its static arguments (`export_file`); `.jaxexport.lock`
+  beside it (the turn to trace it, `lock_file`), and `NAME-TAG-KEY-HOST.xla`, its
+  executable compiled for a machine (HOST: 16 of a digest of its CPU and XLA flags,
+  `executable_file`);
 - `jit_NAME_TAG_KEY-HASH-cache`: XLA's persistent-cache entry of that export (written by
-  JAX, named after the module: `compiled._compiled` names it after the export);
+  JAX, named after the module: `compiled.py` names the module `xla_module_name(export)`);
 - `jit_OTHER-HASH-cache`: XLA's entries of plain `jax.jit` compiles (tests, a process
   whose traces cannot be exported): no version can be told from them ("unversioned");
 - `samples/sobol-…-scipyV.npy`: Sobol points (`sweep/sampling.py`), valid for scipy V.
@@ -26,6 +29,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fcntl
+import functools
+import hashlib
 import importlib.metadata
 import os
 import re
@@ -45,11 +50,15 @@ TEMPORARY = "temporary"
 _LRU_LOCK = ".lru.lock"
 _STALE_TEMPORARY = 3600.0  # s: a temporary file this old is a dead writer's, not a live one's
 _UNITS = {"": 1, "k": 10**3, "m": 10**6, "g": 10**9, "t": 10**12}
-_FILES = r"(?:\.jaxexport(?:\.lock)?|-[0-9a-f]{16}\.xla)$"  # an export, its lock, executables
-_EXPORT = re.compile(r"^(?P<stem>[a-z]+-(?P<tag>[0-9a-f]{12})-[0-9a-f]{32})" + _FILES)
-_XLA = re.compile(r"^jit_(?P<name>[a-z]+)_(?P<tag>[0-9a-f]{12})_(?P<key>[0-9a-f]{32})-.*-cache$")
-_OLD_EXPORT = re.compile(r"^(?P<stem>[a-z]+-[0-9a-f]{32})" + _FILES)
-_OLD_XLA = re.compile(r"^jit_(?P<name>[a-z]+)_(?P<key>[0-9a-f]{32})-.*-cache$")
+EXPORTED = "exported"  # the folder of exports, their locks and executables
+_SUFFIX, _LOCK, _EXECUTABLE = ".jaxexport", ".jaxexport.lock", ".xla"
+_TAG, _KEY, _HOST = 12, 32, 16  # hex digits of the source tag, the key and the host
+_FILES = (rf"(?:{re.escape(_SUFFIX)}(?:\.lock)?|-[0-9a-f]{{{_HOST}}}{re.escape(_EXECUTABLE)})$")
+_EXPORT = re.compile(rf"^(?P<stem>[a-z]+-(?P<tag>[0-9a-f]{{{_TAG}}})-[0-9a-f]{{{_KEY}}})" + _FILES)
+_XLA = re.compile(rf"^jit_(?P<name>[a-z]+)_(?P<tag>[0-9a-f]{{{_TAG}}})_(?P<key>[0-9a-f]{{{_KEY}}})"
+                  r"-.*-cache$")
+_OLD_EXPORT = re.compile(rf"^(?P<stem>[a-z]+-[0-9a-f]{{{_KEY}}})" + _FILES)
+_OLD_XLA = re.compile(rf"^jit_(?P<name>[a-z]+)_(?P<key>[0-9a-f]{{{_KEY}}})-.*-cache$")
 OLDER = "older"  # exports named before versions were (of a source version long gone)
 
 
@@ -72,11 +81,54 @@ def bound_bytes() -> int | None:
     return DEFAULT_MAX if text is None or not text.strip() else parse_size(text)
 
 
-def source_tag() -> str:
-    """The installed source version, as export names carry it."""
-    from .compiled import source_tag
+@functools.cache
+def source_digest() -> str:
+    """The digest of the package's source (every module): part of every export's key."""
+    root = Path(__file__).resolve().parent  # the whole package
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
 
-    return source_tag()
+
+def source_tag() -> str:
+    """The installed source version, as export names carry it: `lugre-jax cache` tells
+    the versions apart."""
+    return source_digest()[:_TAG]
+
+
+def export_dir(root: Path | None = None) -> Path | None:
+    """The folder of the exports in the cache directory `root` (default
+    `runtime.cache_dir()`; None: no cache)."""
+    root = cache_dir() if root is None else root
+    return None if root is None else root / EXPORTED
+
+
+def export_file(directory: Path, name: str, key_digest: str) -> Path:
+    """The export of the solve `name` whose static arguments have the (hex) digest
+    `key_digest`, traced by the installed source version, in `directory`."""
+    return directory / f"{name}-{source_tag()}-{key_digest[:_KEY]}{_SUFFIX}"
+
+
+def lock_file(export: Path) -> Path:
+    """The lock held by the process that traces and compiles `export`."""
+    return export.with_name(export.name.removesuffix(_SUFFIX) + _LOCK)
+
+
+def executable_file(export: Path, host_digest: str) -> Path:
+    """`export`'s executable compiled for a host of (hex) digest `host_digest`."""
+    return export.with_name(f"{export.stem}-{host_digest[:_HOST]}{_EXECUTABLE}")
+
+
+def xla_module_name(export: Path) -> str:
+    """The XLA module `export` is compiled as: JAX names its persistent-cache entry
+    `jit_` + this, which `entries` reads back as part of the export's entry."""
+    return export.stem.replace("-", "_")
+
+
+def locks(directory: Path, tag: str) -> Iterator[Path]:
+    """The lock files of the exports of source version `tag` in `directory`."""
+    return directory.glob(f"*-{tag}-*{_LOCK}")
 
 
 @dataclasses.dataclass
@@ -89,7 +141,7 @@ class Entry:
 
     @property
     def lock(self) -> Path | None:
-        return next((f for f in self.files if f.name.endswith(".jaxexport.lock")), None)
+        return next((f for f in self.files if f.name.endswith(_LOCK)), None)
 
 
 def _stat(path: Path) -> os.stat_result | None:
@@ -106,7 +158,7 @@ def _classify(path: Path, where: str) -> tuple[str, str]:
         return str(path), TEMPORARY
     if where == SAMPLES:
         return str(path), SAMPLES
-    if where == "exported":
+    if where == EXPORTED:
         if m := _EXPORT.match(name):
             return m["stem"], m["tag"]
         if m := _OLD_EXPORT.match(name):
@@ -121,7 +173,7 @@ def _classify(path: Path, where: str) -> tuple[str, str]:
 def entries(root: Path) -> list[Entry]:
     """Every entry of the cache directory `root`."""
     groups: dict[str, Entry] = {}
-    for where in ("", "exported", SAMPLES):
+    for where in ("", EXPORTED, SAMPLES):
         directory = root / where
         if not directory.is_dir():
             continue

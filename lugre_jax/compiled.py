@@ -6,9 +6,9 @@ that cache; another process deserializes it (milliseconds) and gets the XLA exec
 from the persistent cache, without importing diffrax at all. The key covers everything the
 trace depends on: the function's name and its static arguments (the settings' structure,
 shapes, the sensitivity request), the JAX version and this package's source; numbers
-(t1, tolerances, gates) are inputs of the traced function, not part of the key. The file
-name carries the source version too (`source_tag`), so that `lugre-jax cache` can tell what
-the installed version uses; the directory is kept within a bound (`cache.py`).
+(t1, tolerances, gates) are inputs of the traced function, not part of the key. The files'
+names, the source version they carry (`cache.source_tag`, so that `lugre-jax cache` can
+tell what the installed version uses) and the directory's bound are `cache.py`'s.
 
 Processes that need the same solve at once (a sweep's workers, Dask workers sharing the
 cache directory) take turns on a file lock: the first traces, exports and compiles it,
@@ -47,26 +47,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
 
-from .runtime import cache_dir, write_atomic
-
-
-@functools.cache
-def _source_digest() -> str:
-    root = Path(__file__).resolve().parent  # the whole package
-    digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
-
-
-def source_tag() -> str:
-    """The source version in export names: `lugre-jax cache` tells the versions apart."""
-    return _source_digest()[:12]
-
-
-def _export_dir() -> Path | None:
-    root = cache_dir()
-    return None if root is None else root / "exported"
+from . import cache
+from .runtime import write_atomic
 
 
 def equinox_checks_are_callbacks() -> bool:
@@ -91,7 +73,7 @@ def _traced_check_has_callback() -> bool:
 def exportable() -> bool:
     """Whether traces here can be exported: equinox's checks are not callbacks (it was,
     or, not imported yet, will be imported with EQX_ON_ERROR=nan)."""
-    return not equinox_checks_are_callbacks() and _export_dir() is not None
+    return not equinox_checks_are_callbacks() and cache.export_dir() is not None
 
 
 def _canonical(value):
@@ -111,19 +93,20 @@ def _canonical(value):
 def export_path(name: str, key) -> Path | None:
     """Where the trace of `name` with static arguments `key` is exported (None: nowhere).
     Computed without importing JAX."""
-    directory = _export_dir()
+    directory = cache.export_dir()
     if directory is None:
         return None
-    text = repr((name, _canonical(key), importlib.metadata.version("jax"), _source_digest()))
-    key_digest = hashlib.sha256(text.encode()).hexdigest()[:32]
-    return directory / f"{name}-{source_tag()}-{key_digest}.jaxexport"
+    text = repr((name, _canonical(key), importlib.metadata.version("jax"),
+                 cache.source_digest()))  # fmt: skip
+    return cache.export_file(directory, name, hashlib.sha256(text.encode()).hexdigest())
 
 
 @contextlib.contextmanager
 def _turn(path: Path):
-    """Hold an exclusive lock on `path`.lock: one process at a time traces and compiles."""
+    """Hold an exclusive lock on `path`'s lock file: one process at a time traces and
+    compiles."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(path.name + ".lock"), "a+") as handle:
+    with open(cache.lock_file(path), "a+") as handle:
         fcntl.flock(handle, fcntl.LOCK_EX)
         try:
             yield
@@ -241,10 +224,11 @@ def exported(name: str, build: Callable[[], Callable], example: tuple, key) -> C
             if origin:
                 origins.setdefault(path.name, origin)
             with _cache_hits() as hits:
-                compiled = _compiled(traced, example, path.stem)
+                compiled = _compiled(traced, example, cache.xla_module_name(path))
             if hits:  # XLA's cached copy serializes without its code: compile it afresh
                 with _cache_hits() as hits:
-                    compiled = _compiled(traced, example, path.stem, fresh=True)
+                    compiled = _compiled(traced, example, cache.xla_module_name(path),
+                                         fresh=True)  # fmt: skip
             if not hits:
                 _save_executable(executable, compiled, traced)
         _bound_cache()  # after the lock: its entry is one `cache.bound` may remove
@@ -269,11 +253,11 @@ def _host_key() -> str:
                 break
     text = repr((importlib.metadata.version("jaxlib"), os.environ.get("XLA_FLAGS", ""),
                  os.uname().machine, cpu))  # fmt: skip
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _executable_path(path: Path) -> Path:
-    return path.with_name(f"{path.stem}-{_host_key()}.xla")
+    return cache.executable_file(path, _host_key())
 
 
 @contextlib.contextmanager
@@ -316,8 +300,6 @@ def _load_saved(path: Path, executable: Path):
 def _bound_cache() -> None:
     """Keep the cache directory within its bound, now that an entry was added (best
     effort: a cache; `LUGRE_JAX_CACHE_MAX` was checked by the command that started)."""
-    from . import cache
-
     with contextlib.suppress(Exception):
         cache.bound()
 
@@ -344,14 +326,14 @@ def _compiled(traced, example, name: str, *, fresh: bool = False):
     """The executable of `traced`, compiled here under the lock: found in XLA's persistent
     cache, or compiled once and cached there for the processes waiting on the lock.
 
-    The XLA module is named after the export (`name`): XLA's cache key covers the module's
-    text, name included, so a new export is compiled, never handed a copy from that cache
-    compiled for an earlier export of the same program, whose serialization would lack
-    its code. `fresh`: under another key again (`_FRESH`)."""
+    The XLA module is named after the export (`name`, `cache.xla_module_name`): XLA's
+    cache key covers the module's text, name included, so a new export is compiled, never
+    handed a copy from that cache compiled for an earlier export of the same program,
+    whose serialization would lack its code. `fresh`: under another key again (`_FRESH`)."""
     import jax
 
     def call(*args):
         return traced.call(*args)
 
-    call.__name__ = call.__qualname__ = name.replace("-", "_")
+    call.__name__ = call.__qualname__ = name
     return jax.jit(call).lower(*example).compile(_FRESH if fresh else None)

@@ -13,7 +13,7 @@ import jax
 import pytest
 
 from lugre_jax import cache, cli
-from lugre_jax.compiled import source_tag
+from lugre_jax.cache import source_tag
 
 OTHER = "0123456789ab"  # another source version's tag
 KEY = "f" * 32

@@ -10,9 +10,9 @@ import time
 import pytest
 
 from lugre_jax import cli
-from lugre_jax.compiled import source_tag
-from lugre_jax.model.names import unit
+from lugre_jax.cache import source_tag
 from lugre_jax.execution import progress
+from lugre_jax.model.names import unit
 
 
 @pytest.mark.parametrize(("typed", "meant"), [("mass", "m"), ("stiffness", "sigma0"),

@@ -2,7 +2,7 @@
 first members come back: a solve being compiled, or the workers starting.
 
 A process that traces and compiles a solve holds the lock on its export in the cache
-(`compiled.exported`, `*.jaxexport.lock`) for the whole of it, and nobody else does: so
+(`compiled.exported`, `cache.lock_file`) for the whole of it, and nobody else does: so
 a lock of this source version held while no member has come back means a compile (this
 machine's workers, or this process with `workers = 0`; a Dask cluster's are not seen).
 The bar's rate is the mean since the bar appeared (tqdm's `smoothing = 0`), the whole
@@ -16,6 +16,8 @@ import fcntl
 import threading
 from pathlib import Path
 
+from .. import cache
+
 COMPILING = "compiling the solve (first run of this configuration)"
 STARTING = "starting: workers, first members"
 POLL_SECONDS = 0.5
@@ -26,7 +28,7 @@ def compiling(export_dir: Path | None, tag: str) -> bool:
     `export_dir`: tracing or compiling it."""
     if export_dir is None or not export_dir.is_dir():
         return False
-    for lock in export_dir.glob(f"*-{tag}-*.jaxexport.lock"):
+    for lock in cache.locks(export_dir, tag):
         with contextlib.suppress(OSError), open(lock, "rb") as handle:
             try:  # shared and non-blocking: a holder's exclusive lock refuses it
                 fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
@@ -52,11 +54,7 @@ class Progress:
 
     def _watch(self) -> None:
         """Until the first members come back: say whether a solve is being compiled."""
-        from ..compiled import source_tag
-        from ..runtime import cache_dir
-
-        root = cache_dir()
-        export_dir, tag = (None if root is None else root / "exported"), source_tag()
+        export_dir, tag = cache.export_dir(), cache.source_tag()
         shown = STARTING
         while not self._first.wait(POLL_SECONDS):
             text = COMPILING if compiling(export_dir, tag) else STARTING
