@@ -19,13 +19,13 @@ lane and iteration (an iteration: one attempted step in each of the W lanes) of:
   points as `diffeqsolve` does: the slot loop's `attempt` without its metrics (its rejected
   steps included: for diffrax's Kvaerno3, whose root find iterates until it converges,
   `vmap` runs every lane for as many iterations as the slowest lane needs);
-- `slot loop`: a worker's `Session` (`sweep.session`, batching "slots", W slots) solving
+- `slot loop`: a worker's `Session` (`execution.session`, W slots) solving
   `--members` members ordered by predicted cost as a sweep orders them, wall time ÷ the
   loop's iterations; this includes the online metrics, the step history, finalizing and
   refilling slots and preparing the queue;
-- `chunks`: the chunked path (batching "chunks", W members per `vmap`-ed `diffeqsolve`
-  with the sweep's metrics), wall time ÷ its iterations (each chunk runs for its slowest
-  member's steps).
+- `chunks`: the chunked path (`lugre_jax.bench.solvers.Chunks`, W members per `vmap`-ed
+  `diffeqsolve` with the sweep's metrics), wall time ÷ its iterations (each chunk runs for
+  its slowest member's steps).
 
 And per step (`per_step`), for each solver (and `jacobian_reuse` value):
 
@@ -203,15 +203,16 @@ def evaluations(structure, numbers, vector_field, point, params) -> tuple[int, i
 
 def path_cost(settings, members: dict, width: int, batching: str, repeats: int) -> dict:
     """ns per lane-iteration of a worker's session on `members` (see the docstring)."""
+    from lugre_jax.bench.solvers import Chunks
+    from lugre_jax.execution.session import Rows, Session, SessionSpec
     from lugre_jax.model.names import DEFAULTS
     from lugre_jax.sweep.queue import predicted_cost
-    from lugre_jax.execution.session import Rows, Session, SessionSpec
 
     n = len(next(iter(members.values())))
     order = np.argsort(-predicted_cost(members, DEFAULTS, n), kind="stable")
     values = {k: v[order] for k, v in members.items()}
-    spec = SessionSpec(settings=settings, base=(), batching=batching, width=width, segment=n)
-    session = Session(spec)
+    spec = SessionSpec(settings=settings, base=(), width=width, segment=n)
+    session = (Session if batching == "slots" else Chunks)(spec)
 
     def run():
         return Rows.concatenate([session.solve(order, values), session.finish()])

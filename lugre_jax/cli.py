@@ -400,8 +400,8 @@ def cmd_worker(args) -> int:
     """`dask worker` set up for lugre-jax: one thread, the environment before JAX, a core
     of its own (`dask_preload`). This process becomes it (exec), so signals sent to it
     reach the worker."""
-    from .runtime import PIN_VARIABLE, worker_environment
     from .execution.dask_local import TLS_FLAGS, interface_toward
+    from .runtime import PIN_VARIABLE, worker_environment
 
     # ADDRESS takes everything after it (argparse's REMAINDER, which drops a `--` right
     # after it): this command's own options among them are its own, the rest and all
@@ -669,8 +669,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("lugre-jax: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:
-        from .sweep.engine import SweepInterrupted
         from .execution.executors import SweepFailed
+        from .sweep.engine import SweepInterrupted
         from .sweep.store import WriteFailed
 
         if isinstance(exc, SweepInterrupted):

@@ -118,8 +118,8 @@ wrt = ["m", "C", "Fs", "sigma2"]
 def corner_sweeps(tmp_path_factory):
     """(A, B): the `CORNER_SWEEP` with m0 = 3 (Table 1's) and m0 = 13, solved in this
     process with the sweep's figure; one compiled solve serves both."""
-    from lugre_jax.sweep import load_config, run_sweep
     from lugre_jax.execution.executors import InProcess
+    from lugre_jax.sweep import load_config, run_sweep
 
     root = tmp_path_factory.mktemp("corner")
     results = []

@@ -17,11 +17,11 @@ import pandas as pd
 import pytest
 from distributed import Client, Security
 
+from lugre_jax.execution.dask_executor import DaskExecutor, SchedulerError
+from lugre_jax.execution.executors import InProcess
 from lugre_jax.runtime import SOLVER_XLA_FLAGS
 from lugre_jax.studies.sweep_outputs import run_sweep
 from lugre_jax.sweep import load_config
-from lugre_jax.execution.dask_executor import DaskExecutor, SchedulerError
-from lugre_jax.execution.executors import InProcess
 
 DASK = str(Path(sys.executable).with_name("dask"))
 START_TIMEOUT = 120  # s: a cold worker on a loaded 2-core machine; a bound on a hang only

@@ -6,9 +6,9 @@ import pytest
 
 from lugre_jax import cli
 from lugre_jax.errors import InputError, UsageError
+from lugre_jax.execution.dask_local import SchedulerError
 from lugre_jax.model.names import ParameterError
 from lugre_jax.sweep.config import ConfigError
-from lugre_jax.execution.dask_local import SchedulerError
 from lugre_jax.sweep.size import SizeError
 from lugre_jax.sweep.store import StoreError
 from lugre_jax.uq.copula import CorrelationError

@@ -9,10 +9,7 @@ import pytest
 from test_sweep import SMALL, write
 
 from lugre_jax import SolverSettings
-from lugre_jax.solver.status import Status
 from lugre_jax.execution import faults
-from lugre_jax.sweep.config import load_config
-from lugre_jax.sweep.engine import run_sweep
 from lugre_jax.execution.executors import (
     FAILURES_BEFORE_ISOLATION,
     MAX_ERRORS_IN_A_ROW,
@@ -22,6 +19,9 @@ from lugre_jax.execution.executors import (
     SweepFailed,
 )
 from lugre_jax.execution.session import Rows, SessionSpec
+from lugre_jax.solver.status import Status
+from lugre_jax.sweep.config import load_config
+from lugre_jax.sweep.engine import run_sweep
 
 SPEC = SessionSpec(SolverSettings(t1=1.0), base=())
 

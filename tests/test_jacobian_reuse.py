@@ -92,9 +92,9 @@ def test_refresh_serves_failed_lanes_first_and_at_most_its_lanes():
 
 
 def _session(settings, width=WIDTH, sensitivity=None):
+    from lugre_jax.execution.session import Rows, Session, SessionSpec
     from lugre_jax.model.names import DEFAULTS
     from lugre_jax.sweep import queue
-    from lugre_jax.execution.session import Rows, Session, SessionSpec
 
     spec = SessionSpec(settings=settings, base=(), sensitivity=sensitivity, width=width)
     session = Session(spec)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from lugre_jax import cli
+from lugre_jax.execution.executors import InProcess
 from lugre_jax.studies import robust
 from lugre_jax.studies.design import load_design, run_design
 from lugre_jax.sweep import members
-from lugre_jax.execution.executors import InProcess
 
 CLOSED_FORM = """
 [design]

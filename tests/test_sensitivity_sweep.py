@@ -7,9 +7,9 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
+from lugre_jax.execution.executors import InProcess
 from lugre_jax.studies.sweep_outputs import run_sweep
 from lugre_jax.sweep import load_config
-from lugre_jax.execution.executors import InProcess
 
 GLOBAL = """
 [sweep]

@@ -1,6 +1,7 @@
 """The sweep engine: the same values however members are batched, nothing lost, bad input
 refused."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -16,11 +17,11 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
+from lugre_jax.execution.executors import InProcess
+from lugre_jax.execution.workers import READY_WAIT
 from lugre_jax.studies.sweep_outputs import run_sweep
 from lugre_jax.sweep import ConfigError, load_config, members
-from lugre_jax.execution.executors import InProcess
 from lugre_jax.sweep.store import StoreError
-from lugre_jax.execution.workers import READY_WAIT
 
 SMALL = """
 [sweep]
@@ -153,14 +154,21 @@ def test_segments_in_rounds_of_parts(total, parts, size):
     assert max(sums) - min(sums) <= spread
 
 
-def test_slots_agree_with_chunks(reference_sweep, small_config, tmp_path):
-    """The continuous loop and the chunked `diffeqsolve` path: the same method, so the
-    same values to within the solver's tolerance (rtol 1e-6), not necessarily the same
+def test_slots_agree_with_chunks(reference_sweep, small_config):
+    """The continuous loop and the chunked `diffeqsolve` path (the engine of sweeps before
+    the slot loop, now the bench's peer `Chunks`; 8 members a chunk): the same method, so
+    the same values to within the solver's tolerance (rtol 1e-6), not necessarily the same
     steps (XLA vectorizes the two differently, which can tip a step's acceptance)."""
-    config = load_config(small_config.path, {"execution.batching": "chunks",
-                                             "execution.chunk_size": 8})  # fmt: skip
-    chunks = run_sweep(config, tmp_path / "out", executor=InProcess(), progress=False,
-                       plots=False).table  # fmt: skip
+    from lugre_jax.bench.solvers import Chunks
+    from lugre_jax.solver.status import labels
+    from lugre_jax.sweep.engine import session_spec
+
+    varied = members(small_config)
+    spec = dataclasses.replace(session_spec(small_config), width=8)
+    rows = Chunks(spec).solve(varied["member"].to_numpy(),
+                              {k: varied[k].to_numpy() for k in varied if k != "member"})
+    chunks = pd.DataFrame(rows.columns).sort_values("member", ignore_index=True)
+    chunks["status"] = labels(chunks["status"].to_numpy())
     slots = reference_sweep.table
     assert list(chunks["status"]) == list(slots["status"])
     for key in ("v_plateau", "v_peak", "p2_peak", "p2_plateau", "x_end"):

@@ -19,11 +19,11 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
+from lugre_jax.execution.executors import InProcess
 from lugre_jax.model.params import Params
 from lugre_jax.model.reference import solve_reference
 from lugre_jax.studies.sweep_outputs import run_sweep
 from lugre_jax.sweep import load_config
-from lugre_jax.execution.executors import InProcess
 
 T1 = 2.0
 # Six members, some of which (throttle open) reaches the end of the stroke before t1.

@@ -13,10 +13,10 @@ import scipy.stats as st
 from test_sweep import SMALL, _cli, _wait_for_parts
 
 from lugre_jax import cli
+from lugre_jax.execution.executors import InProcess
 from lugre_jax.studies.report import write_report
 from lugre_jax.studies.sweep_outputs import run_sweep
 from lugre_jax.sweep import load_config, members
-from lugre_jax.execution.executors import InProcess
 
 UNCERTAIN = """
 [sweep]

@@ -1,5 +1,6 @@
-"""Solver rows: one process of the engine (the continuous slot loop and the chunked
-`diffeqsolve`, plain and with sensitivities) against every peer, on the same members.
+"""Solver rows: one process of the engine (the continuous slot loop, plain and with
+sensitivities) against every peer on the same members, the chunked `diffeqsolve` the
+sweep ran before the slot loop among them (`Chunks`).
 
 All in this process (one core), except CVODES on 2 processes. Accuracy is v(t1) against
 CVODES at rtol = atol = 1e-12 (the tight reference) and against the exact steady state.
@@ -32,19 +33,61 @@ SIDE_BY_SIDE_ROUNDS = 7
 RETRY = {"width": 16, "segment": 256, "max_steps": 50_000}  # the sweep's second pass
 
 
+class Chunks:
+    """The chunked path, a peer of the slot loop (no longer a sweep's engine): a segment
+    cut into chunks of `spec.width` members, each solved by one `vmap`-ed `diffeqsolve`
+    (`solver.batch.batch_solver`) until its slowest member ends. Opened and called as a
+    `Session` is."""
+
+    def __init__(self, spec):
+        from ..solver.batch import batch_solver
+
+        self.spec, self.numbers = spec, spec.settings.numbers()
+        self.solve_fn = batch_solver(spec.settings.structure(), spec.width, self.numbers,
+                                     spec.sensitivity)  # fmt: skip
+
+    def solve(self, member: np.ndarray, values: dict):
+        import jax
+
+        from ..execution.session import Rows, full_columns
+
+        columns, size, parts = full_columns(self.spec, values, len(member)), self.spec.width, []
+        for start in range(0, len(member), size):
+            rows = slice(start, start + size)
+            count = len(member[rows])
+            # Padded with copies of the last member: valid parameters, results dropped.
+            batch = {k: np.concatenate([v[rows], np.repeat(v[rows][-1:], size - count)])
+                     for k, v in columns.items()}  # fmt: skip
+            out = jax.device_get(self.solve_fn(batch, self.numbers))
+            part = {"member": np.asarray(member[rows], np.int64)}
+            part.update({k: np.asarray(v)[:count] for k, v in out.items()
+                         if not k.startswith("e_")})  # fmt: skip
+            steps = np.asarray(out["num_steps"])
+            parts.append(Rows(part, slot_steps=int(steps.max()) * size,
+                              member_steps=int(steps[:count].sum())))  # fmt: skip
+        return Rows.concatenate(parts)
+
+    def finish(self):
+        """Nothing carries over from one call to the next."""
+        from ..execution.session import failed_rows
+
+        return failed_rows(self.spec, np.zeros(0, np.int64))
+
+
 def engine(members: dict, settings, batching: str = "slots", sensitivity=None, width=256,
            lanes=None):  # fmt: skip
     """The solve of a sweep's worker in this process: its session over segments of the
-    cost-ordered queue, then the second pass for members out of steps. Compiles on the
+    cost-ordered queue, then the second pass for members out of steps (`batching`:
+    "slots", or "chunks" for the `Chunks` peer, `width` members a chunk). Compiles on the
     first call. Returns a function of no arguments → (v_plateau, lockstep, rows)."""
+    from ..execution.session import Rows, Session, SessionSpec
     from ..model.names import DEFAULTS
     from ..solver.status import Status
     from ..sweep import queue
-    from ..execution.session import Rows, Session, SessionSpec
 
     n = len(next(iter(members.values())))
-    spec = SessionSpec(settings=settings, base=(), sensitivity=sensitivity, batching=batching,
-                       width=width)  # fmt: skip
+    opener = Session if batching == "slots" else Chunks
+    spec = SessionSpec(settings=settings, base=(), sensitivity=sensitivity, width=width)
     if lanes is not None:
         spec = dataclasses.replace(spec, lanes=lanes)
     retry = dataclasses.replace(spec, width=RETRY["width"], segment=RETRY["segment"],
@@ -54,7 +97,7 @@ def engine(members: dict, settings, batching: str = "slots", sensitivity=None, w
     sessions = {}
 
     def solve(spec, segments):
-        session = sessions.get(spec) or sessions.setdefault(spec, Session(spec))
+        session = sessions.get(spec) or sessions.setdefault(spec, opener(spec))
         parts = [session.solve(s.member, s.values) for s in segments] + [session.finish()]
         return Rows.concatenate(parts)
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import signal
+import threading
 import uuid
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
@@ -21,12 +22,12 @@ from distributed import Client, KilledWorker, LocalCluster, Security, WorkerPlug
 from distributed.core import rpc
 
 from ..runtime import worker_environment
-from . import processes
+from . import faults, processes
 from .dask_local import LocalWorkers, SchedulerError, parse_scheduler
-from .executors import SweepFailed
+from .executors import Recovery, SweepFailed
 
 if TYPE_CHECKING:
-    from .session import SessionSpec
+    from .session import Rows, Session, SessionSpec
 
 _PLUGIN_NAME = "lugre-jax-runtime"
 # One task per worker thread at a time: Dask assigns a task to a worker when it is
@@ -85,6 +86,35 @@ class _SchedulerExports:
         from distributed import get_client
 
         get_client().set_metadata(["lugre-jax-exports", name], data)
+
+
+_local = threading.local()  # a worker's threads each need slots of their own
+
+
+def _session(spec: SessionSpec) -> Session:
+    """This thread's session for `spec` (opened, its compiled solve loaded, on first use;
+    of the class this worker's environment asks for, `faults.session_factory`)."""
+    sessions = _local.__dict__.setdefault("sessions", {})
+    return sessions.get(spec) or sessions.setdefault(spec, faults.session_factory()(spec))
+
+
+def open_session(spec: SessionSpec) -> None:
+    """This thread's session for `spec`, opened now: a Dask worker's first task, sent
+    before the members are ready (`DaskExecutor`). Returns nothing: a task's result stays
+    in the worker's memory, and a session is not data to keep there."""
+    _session(spec)
+
+
+def solve_segment(spec: SessionSpec, segment) -> Rows:
+    """A whole segment in this thread's session for `spec`, run to its end: the unit of
+    work on a Dask cluster (stateless tasks). The session, and its compiled solve, stays
+    with the thread for the next task."""
+    session = _session(spec)
+    try:
+        return session.solve_whole(segment.member, segment.values)
+    except Exception:
+        _local.sessions.pop(spec, None)  # its slots may hold anything now
+        raise
 
 
 def worker_report(dask_worker=None) -> dict[str, Any]:
@@ -248,11 +278,9 @@ class DaskExecutor:
         self._opening = [] if spec is None else self._open_sessions(spec, list(reports))
 
     def _open_sessions(self, spec, workers: list[str]) -> list:
-        """One `session.open_session` task on each worker, ahead of its segments (a
-        worker runs its tasks in turn). Their futures are kept, or Dask would drop them;
-        a failure is left to the segments, which meet it again and report it."""
-        from .session import open_session
-
+        """One `open_session` task on each worker, ahead of its segments (a worker runs
+        its tasks in turn). Their futures are kept, or Dask would drop them; a failure is
+        left to the segments, which meet it again and report it."""
         token = uuid.uuid4().hex
         return [self.client.submit(open_session, spec, workers=[worker], pure=False,
                                    allow_other_workers=False, key=f"open-{i}-{token}")
@@ -260,7 +288,7 @@ class DaskExecutor:
 
     def run(self, spec, segments) -> Iterator[Any]:
         """Solve `segments` as Dask tasks (each a whole segment, run to its end on one
-        worker: `session.solve_segment`); yield their rows as they complete.
+        worker: `solve_segment`); yield their rows as they complete.
 
         At most `IN_FLIGHT_PER_THREAD` tasks per worker thread are outstanding, so the
         client holds a bounded part of a sweep of any size. A task that fails is the
@@ -269,9 +297,6 @@ class DaskExecutor:
         once the scheduler has rerun it `allowed-failures` times) is solved alone, once
         nothing else runs, and halved down to the member that still fails alone.
         """
-        from .executors import Recovery
-        from .session import solve_segment
-
         token = uuid.uuid4().hex  # keys unique per call: sweeps may share a scheduler
         recovery = Recovery(spec, segments)
         counter = 0

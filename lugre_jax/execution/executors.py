@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol
 
 import numpy as np
 
-from .session import Rows, Session, SessionSpec, failed_rows, new_session
+from . import faults
+from .session import Rows, Session, SessionSpec, failed_rows
 
 FAILURES_BEFORE_ISOLATION = 2
 MAX_ERRORS_IN_A_ROW = 3  # a solve that fails whatever it is given is not the members' fault
@@ -170,16 +171,21 @@ class Recovery:
 
 
 class InProcess:
-    """Solve every segment in this process, one after another (no start-up cost)."""
+    """Solve every segment in this process, one after another (no start-up cost).
+
+    `new_session`: how it opens a session (default: `faults.session_factory()`, asked
+    now: a `Session`, or one that meets the faults this process's environment asks for).
+    """
 
     first_dealt = None
 
-    def __init__(self):
+    def __init__(self, new_session: Callable[[SessionSpec], Session] | None = None):
         self.sessions: dict[SessionSpec, Session] = {}
+        self.new_session = new_session or faults.session_factory()
 
     def _session(self, spec: SessionSpec, fresh: bool = False) -> Session:
         if fresh or spec not in self.sessions:
-            self.sessions[spec] = new_session(spec)
+            self.sessions[spec] = self.new_session(spec)
         return self.sessions[spec]
 
     def run(self, spec: SessionSpec, segments: Iterable[Segment]) -> Iterator[Rows]:
@@ -203,7 +209,7 @@ class InProcess:
         while (segment := recovery.next_alone()) is not None:
             recovery.give("here", segment, alone=True)
             try:
-                rows = new_session(spec).solve_whole(segment.member, segment.values)
+                rows = self.new_session(spec).solve_whole(segment.member, segment.values)
             except Exception:  # noqa: BLE001 - the policy's to handle: halved, or its status
                 if (rows := recovery.lost("here")) is not None:
                     yield rows

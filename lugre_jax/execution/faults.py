@@ -4,18 +4,21 @@ kills its process (SIGKILL, as the OOM killer would) or raises, on a chosen memb
 Asked for in the environment, so that it reaches worker processes of every kind:
 `LUGRE_JAX_TEST_KILL_ON_MEMBER=ID` kills every process about to solve member ID,
 `ID:FILE` only the first, which creates FILE; `LUGRE_JAX_TEST_RAISE_ON_MEMBER` raises an
-exception there instead. `session.new_session` opens a `FaultySession` where either is
-set, a plain `Session` elsewhere: a sweep that asks for no faults never checks for one.
+exception there instead. Whoever opens sessions (the in-process executor, a pool worker, a
+Dask worker's task) asks `session_factory` once which class to open: `FaultySession`
+where either is set, a plain `Session` elsewhere, so a sweep that asks for no faults never
+checks for one. The session itself knows nothing of this module.
 """
 
 from __future__ import annotations
 
 import os
 import signal
+from collections.abc import Callable
 
 import numpy as np
 
-from .session import Rows, Session
+from .session import Rows, Session, SessionSpec
 
 KILL_ON_MEMBER = "LUGRE_JAX_TEST_KILL_ON_MEMBER"
 RAISE_ON_MEMBER = "LUGRE_JAX_TEST_RAISE_ON_MEMBER"
@@ -24,6 +27,12 @@ RAISE_ON_MEMBER = "LUGRE_JAX_TEST_RAISE_ON_MEMBER"
 def requested() -> bool:
     """Whether this process's environment asks for a fault."""
     return KILL_ON_MEMBER in os.environ or RAISE_ON_MEMBER in os.environ
+
+
+def session_factory() -> Callable[[SessionSpec], Session]:
+    """The class of session this process opens: `FaultySession` where its environment
+    asks for a fault, `Session` elsewhere."""
+    return FaultySession if requested() else Session
 
 
 def doom(member: np.ndarray) -> None:

@@ -1,21 +1,21 @@
 """What a worker runs: a `Session` solves the members it is given, segment by segment.
 
 The unit of work of a sweep is a *segment*: member ids and their parameter values. A
-session keeps its compiled solve, and with `batching = "slots"` the slots of the
-continuous loop, from one segment to the next: the members still running at the end of a
-call carry over to the next one, so no member waits for the slowest of its segment, and
-`finish()` runs the last ones to their end. With `batching = "chunks"` each segment is cut
-into padded chunks solved by one `vmap`-ed `diffeqsolve` each (the earlier engine, kept
-for comparison).
+session keeps its compiled solve and the slots of the continuous loop from one segment to
+the next: the members still running at the end of a call carry over to the next one, so
+no member waits for the slowest of its segment, and `finish()` runs the last ones to their
+end. (The earlier engine, padded chunks of one `vmap`-ed `diffeqsolve` each, is gone from
+the sweep; `lugre-jax bench` still measures it as a peer, docs/performance.md.)
 
 Results come back as `Rows`: plain NumPy columns, one entry per finished member, with
 the member ids, so any executor (in this process, worker processes, Dask) can carry them.
+Who opens a session chooses its class (`faults.session_factory`): this module knows
+nothing of fault injection.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import threading
 import time
 
 import numpy as np
@@ -24,7 +24,6 @@ from ..model.names import ALL_NAMES, DEFAULTS
 from ..solver.settings import SolverSettings
 from ..solver.slots import Layout
 from ..solver.status import Status
-from ..sweep.config import BATCHING
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,9 +32,8 @@ class SessionSpec:
 
     - `settings`: the solver settings; `base`: the parameters every member shares;
     - `sensitivity`: None, or (metrics, wrt) for derivative columns;
-    - `batching`: "slots" (continuous) or "chunks"; `width`: the slots of the loop, or
-      the members of a chunk; `segment`: the most members handed over in one call;
-      `lanes`: the slots finalized at once (`slots.Layout`);
+    - `width`: the slots of the loop; `segment`: the most members handed over in one
+      call; `lanes`: the slots finalized at once (`slots.Layout`);
     - `output`: None, or the trajectories to save: (grid times, variables, whether
       their sensitivities, the saved members' ids or None for all).
     """
@@ -43,7 +41,6 @@ class SessionSpec:
     settings: SolverSettings
     base: tuple[tuple[str, float], ...]
     sensitivity: tuple[tuple[str, ...], tuple[str, ...]] | None = None
-    batching: str = "slots"
     width: int = 256
     segment: int = 2048
     lanes: int = Layout.lanes
@@ -69,7 +66,7 @@ class Rows:
 
     columns: dict[str, np.ndarray]
     seconds: float = 0.0  # wall time spent solving them in the worker
-    slot_steps: int = 0  # slots × iterations of the loop (slots batching)
+    slot_steps: int = 0  # slots × iterations of the loop
     member_steps: int = 0  # the members' own steps
     # The varied parameters of these members, aligned with `columns` (filled in by the
     # executor, which knows the segments it handed out).
@@ -175,47 +172,34 @@ class Session:
     """Solves segments of members with one compiled solve (see the module docstring)."""
 
     def __init__(self, spec: SessionSpec):
-        if spec.batching not in BATCHING:
-            raise ValueError(f"batching must be one of {', '.join(BATCHING)}, "
-                             f"got {spec.batching!r}")
+        from ..solver import slots, slots_compiled
+
         self.spec = spec
         self.numbers = spec.settings.numbers()
-        structure = spec.settings.structure()
-        if spec.batching == "slots":
-            from ..solver import slots, slots_compiled
-
-            self.layout = slots.Layout(structure, width=spec.width, queue=spec.segment,
-                                       lanes=spec.lanes, sensitivity=spec.sensitivity,
-                                       saveat=spec.saveat())  # fmt: skip
-            self.solve_fn = slots_compiled.solver(self.layout)
-            self.columns = slots.output_columns(self.layout)
-            self.slots = slots.empty_slots(self.layout)
-            self.tangents = (None if spec.sensitivity is None
-                             else slots.zero_tangents(self.slots, self.layout))  # fmt: skip
-        else:
-            from ..solver.batch import batch_solver
-
-            self.solve_fn = batch_solver(structure, spec.width, self.numbers, spec.sensitivity)
+        self.layout = slots.Layout(spec.settings.structure(), width=spec.width,
+                                   queue=spec.segment, lanes=spec.lanes,
+                                   sensitivity=spec.sensitivity,
+                                   saveat=spec.saveat())  # fmt: skip
+        self.solve_fn = slots_compiled.solver(self.layout)
+        self.columns = slots.output_columns(self.layout)
+        self.slots = slots.empty_slots(self.layout)
+        self.tangents = (None if spec.sensitivity is None
+                         else slots.zero_tangents(self.slots, self.layout))  # fmt: skip
 
     def solve(self, member: np.ndarray, values: dict[str, np.ndarray]) -> Rows:
         """Take the members `member` (ids) with the varied parameters `values`; return the
-        members that finished meanwhile (with slots: not necessarily these)."""
+        members that finished meanwhile (not necessarily these)."""
         start = time.perf_counter()
         columns = full_columns(self.spec, values, len(member))
-        if self.spec.batching == "slots":
-            rows = self._slots_call(columns, np.asarray(member, np.int64), drain=False)
-        else:
-            rows = self._chunks(columns, np.asarray(member, np.int64))
+        rows = self._call(columns, np.asarray(member, np.int64), drain=False)
         rows.seconds = time.perf_counter() - start
         return rows
 
     def finish(self) -> Rows:
         """Run the members still in the slots to their end."""
-        if self.spec.batching != "slots":
-            return failed_rows(self.spec, np.zeros(0, np.int64))
         start = time.perf_counter()
         columns = full_columns(self.spec, {}, 0)
-        rows = self._slots_call(columns, np.zeros(0, np.int64), drain=True)
+        rows = self._call(columns, np.zeros(0, np.int64), drain=True)
         rows.seconds = time.perf_counter() - start
         return rows
 
@@ -224,7 +208,7 @@ class Session:
         and those of any the slots held before."""
         return Rows.concatenate([self.solve(member, values), self.finish()])
 
-    def _slots_call(self, columns, member, drain: bool) -> Rows:
+    def _call(self, columns, member, drain: bool) -> Rows:
         import jax
 
         from ..solver import slots
@@ -276,36 +260,6 @@ class Session:
             out[name] = rows.T  # (members, times)
         return _undefined_as_nan_trajectories(out, self.spec)
 
-    def _chunks(self, columns, member) -> Rows:
-        import jax
-
-        size = self.spec.width
-        parts = []
-        for start in range(0, len(member), size):
-            rows = slice(start, start + size)
-            count = len(member[rows])
-            # Padded with copies of the last member: valid parameters, results dropped.
-            batch = {k: np.concatenate([v[rows], np.repeat(v[rows][-1:], size - count)])
-                     for k, v in columns.items()}  # fmt: skip
-            out = jax.device_get(self.solve_fn(batch, self.numbers))
-            part = {"member": member[rows]}
-            part.update({k: np.asarray(v)[:count] for k, v in out.items()
-                         if not k.startswith("e_")})  # fmt: skip
-            steps = np.asarray(out["num_steps"])
-            parts.append(Rows(_typed(_undefined_as_nan(self.spec, part)),
-                              slot_steps=int(steps.max()) * size,
-                              member_steps=int(steps[:count].sum())))  # fmt: skip
-        return Rows.concatenate(parts)
-
-
-def new_session(spec: SessionSpec) -> Session:
-    """A session for `spec`: how every executor opens one. Where a test asks for faults
-    in the environment, one that injects them (`faults.py`): looked up once a session,
-    never on the way of a segment."""
-    from . import faults
-
-    return faults.FaultySession(spec) if faults.requested() else Session(spec)
-
 
 def preload() -> None:
     """What a worker imports to load a compiled solve, beyond this module's own imports:
@@ -315,31 +269,3 @@ def preload() -> None:
 
     from .. import compiled  # noqa: F401
     from ..solver import slots_compiled  # noqa: F401
-
-
-_local = threading.local()  # a worker's threads each need slots of their own
-
-
-def _session(spec: SessionSpec) -> Session:
-    """This thread's session for `spec` (opened, its compiled solve loaded, on first use)."""
-    sessions = _local.__dict__.setdefault("sessions", {})
-    return sessions.get(spec) or sessions.setdefault(spec, new_session(spec))
-
-
-def open_session(spec: SessionSpec) -> None:
-    """This thread's session for `spec`, opened now: a Dask worker's first task, sent
-    before the members are ready (`DaskExecutor`). Returns nothing: a task's result stays
-    in the worker's memory, and a session is not data to keep there."""
-    _session(spec)
-
-
-def solve_segment(spec: SessionSpec, segment) -> Rows:
-    """A whole segment in this thread's session for `spec`, run to its end: the unit of
-    work on a Dask cluster (stateless tasks). The session, and its compiled solve, stays
-    with the thread for the next task."""
-    session = _session(spec)
-    try:
-        return session.solve_whole(segment.member, segment.values)
-    except Exception:
-        _local.sessions.pop(spec, None)  # its slots may hold anything now
-        raise

@@ -59,9 +59,10 @@ def worker_main(connection, index: int, cache_dir: str | None, cpu: int | None) 
     pin_to(cpu)
     from .. import compiled
     from ..runtime import configure
-    from .session import new_session
+    from .faults import session_factory
 
     configure(cache_dir)
+    new_session = session_factory()
     sessions = {}
     session = spec = None
     while True:

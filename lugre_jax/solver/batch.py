@@ -1,5 +1,5 @@
 """Many members at once: a batch of `Params` → one compiled, vmapped solve (the chunked
-path, `[execution] batching = "chunks"`)."""
+path: the bench's peer of the slot loop, `bench.solvers.Chunks`)."""
 
 from __future__ import annotations
 

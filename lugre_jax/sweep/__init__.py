@@ -1,8 +1,9 @@
-"""Sweeps: config → members → chunks → solve → metrics → store → table (the figure of a
-sweep is drawn above this layer: `studies/sweep_outputs.py`).
+"""Sweeps: config → members → segments → solve (an executor, `lugre_jax/execution/`) →
+metrics → store → table (the figure of a sweep is drawn above this layer:
+`studies/sweep_outputs.py`).
 
-Names are imported on first use (PEP 562): a worker process imports `sweep.workers` and
-`sweep.session` only, not pandas' and SciPy's share of the engine, so it starts sooner.
+Names are imported on first use (PEP 562), so that importing one module of the package
+does not import pandas' and SciPy's share of the engine.
 """
 
 from __future__ import annotations

@@ -34,7 +34,10 @@ from ..uq.copula import CorrelationError, validate_pairs
 METHODS = ("grid", "random", "lhs", "sobol", "table")
 SCALES = ("linear", "log")
 ORDERS = ("cost", "none")
-BATCHING = ("slots", "chunks")
+BATCHING = ("slots",)
+# Values of `[execution] batching` that were removed: what the ConfigError says instead.
+REMOVED_BATCHING = {"chunks": "the chunked engine was removed; use batching = 'slots' "
+                    "(the default), execution.width members at once"}
 
 _TABLES = ("sweep", "base", "params", "simulation", "execution", "sensitivity", "correlation",
            "spec", "output")
@@ -92,8 +95,9 @@ class Execution:
     docs/performance.md).
 
     - `batching`: "slots" (continuous batching: `width` slots, each refilled with the next
-      member as soon as its member ends) or "chunks" (`chunk_size` members per vmapped
-      `diffeqsolve`, run until the slowest of them ends).
+      member as soon as its member ends), the only engine; `chunk_size`, the size of the
+      chunked one that was removed, stays at its default so that a config's hash (and
+      the sweeps it names, `--resume`) stays what it was.
     - `segment`: members handed to a worker at once (its results are saved per segment).
     - `workers`: worker processes; 0 solves in this process.
     - `order`: "cost": the most expensive members (predicted) first; "none": as generated.
@@ -294,17 +298,19 @@ def _distribution_spec(path, name: str, table: dict, method: str) -> ParamSpec:
     return spec
 
 
-LIMITS = (("width", 8, 4096), ("segment", 1, 65_536), ("chunk_size", 1, 4096),
-          ("workers", 0, 1024), ("retry_max_steps", 0, 10_000_000))  # fmt: skip
+LIMITS = (("width", 8, 4096), ("segment", 1, 65_536), ("workers", 0, 1024),
+          ("retry_max_steps", 0, 10_000_000))  # fmt: skip
 
 
 def _execution(path, table: dict) -> Execution:
     check_keys(path, "execution.", table, _EXECUTION_KEYS)
     kw: dict[str, Any] = {}
     if "batching" in table:
-        kw["batching"] = choice(path, "execution.batching", table["batching"], BATCHING)
-    # Upper bounds: what one worker holds at once (slots, a segment's rows, a chunk's
-    # saved steps) must stay a small share of a machine's memory.
+        value = table["batching"]
+        kw["batching"] = (value if isinstance(value, str) and value in REMOVED_BATCHING
+                          else choice(path, "execution.batching", value, BATCHING))  # fmt: skip
+    # Upper bounds: what one worker holds at once (slots, a segment's rows) must stay a
+    # small share of a machine's memory.
     for key, minimum, maximum in LIMITS:
         if key in table:
             kw[key] = number(path, f"execution.{key}", table[key], integer=True)
@@ -313,14 +319,17 @@ def _execution(path, table: dict) -> Execution:
                 raise ConfigError(path, f"execution.{key}", message)
     if "order" in table:
         kw["order"] = choice(path, "execution.order", table["order"], ORDERS)
-    # Each batching reads its own size: the other's would be silently ignored.
+    # The chunked engine's size would be silently ignored by the slot loop: refused.
     batching = kw.get("batching", defaults.EXECUTION["batching"])
-    unused = {"slots": "chunk_size", "chunks": "width"}[batching]
-    if unused in table:
-        used = "width" if unused == "chunk_size" else "chunk_size"
-        raise ConfigError(path, f"execution.{unused}", f"is not used with batching = "
-                          f"'{batching}', which runs {used} members at "
+    if batching == "slots" and "chunk_size" in table:
+        raise ConfigError(path, "execution.chunk_size", "sized batching = 'chunks', which "
+                          "was removed; the slot loop runs execution.width members at "
                           "once")  # fmt: skip
+    if batching in REMOVED_BATCHING:
+        # With the slot loop's size beside it, that is named (as before the removal).
+        key, what = ("width", "is not used with") if "width" in table else ("batching", "")
+        raise ConfigError(path, f"execution.{key}", f"{what} batching = '{batching}': "
+                          f"{REMOVED_BATCHING[batching]}".strip())  # fmt: skip
     return Execution(**kw)
 
 
@@ -482,9 +491,6 @@ def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepCon
         from .trajectories import parse_output
 
         output = parse_output(path, raw["output"], simulation.t1, sensitivity, seed)
-        if execution.batching != "slots":
-            raise ConfigError(path, "output", "trajectories are saved by batching = 'slots' "
-                              "(the default) only")  # fmt: skip
     return SweepConfig(
         path=str(path),
         method=method,

@@ -19,16 +19,16 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..execution.executors import IN_FLIGHT, Executor, InProcess
+from ..execution.progress import Progress
+from ..execution.session import Rows, SessionSpec
 from ..solver.status import Status
 from . import extend as extend_mod
 from . import queue as queue_mod
 from . import sampling, trajectories, uncertainty
 from .assemble import assemble, set_aside_damaged
 from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
-from ..execution.executors import IN_FLIGHT, Executor, InProcess
-from ..execution.progress import Progress
 from .provenance import provenance
-from ..execution.session import Rows, SessionSpec
 from .size import check_size
 from .store import SweepStore
 
@@ -66,8 +66,7 @@ def session_spec(config: SweepConfig, *, retry: bool = False,
     `trajectories_saved=False`: the members whose trajectories `[output]` does not save."""
     ex, sens = config.execution, config.sensitivity
     settings = config.simulation
-    width, segment = (ex.width, ex.segment) if ex.batching == "slots" else (ex.chunk_size,
-                                                                         ex.segment)  # fmt: skip
+    width, segment = ex.width, ex.segment
     if retry:
         settings = dataclasses.replace(settings, max_steps=ex.retry_max_steps)
         width, segment = RETRY_WIDTH, RETRY_SEGMENT
@@ -76,7 +75,7 @@ def session_spec(config: SweepConfig, *, retry: bool = False,
         out = config.output
         wrt = 0 if sens is None else len(sens.wrt)
         saved = out.saved(sampling.count(config), config.path)  # None: all
-        if saved is not None and ex.batching == "slots" and not retry:
+        if saved is not None and not retry:
             width = trajectories.subset_width(len(saved), width)
         segment = min(segment, trajectories.segment_limit(out, wrt, width))
         output = (out.times, out.variables, out.sensitivities,
@@ -85,7 +84,6 @@ def session_spec(config: SweepConfig, *, retry: bool = False,
         settings=settings,
         base=tuple(sorted(config.base.items())),
         sensitivity=None if sens is None else (sens.metrics, sens.wrt),
-        batching=ex.batching,
         width=width,
         segment=segment,
         output=output,
@@ -361,6 +359,6 @@ def _segment_sizes(executor, spec: SessionSpec) -> dict[str, int]:
     its slots drained: equal segments in rounds of its threads (`parts`)."""
     described = executor.describe()  # once: a Dask cluster's asks every worker
     processes = int(described.get("threads") or described.get("workers") or 1)
-    if described.get("kind") == "dask" and spec.batching == "slots":
+    if described.get("kind") == "dask":
         return {"parts": processes}
     return {"holders": IN_FLIGHT * processes}

@@ -58,14 +58,12 @@ def _human(n: float) -> str:
 def worker_bytes(config: SweepConfig) -> int:
     """An upper estimate of what one worker holds, whatever the sweep's size: the slots'
     step history (16 bytes per slot and step, where t_settle is wanted; 8 per tangent
-    more where it is differentiated) or a chunk's saved steps (about 12 floats per member
-    and step, per tangent), and the trajectory samples (`n_save`)."""
+    more where it is differentiated) and the trajectory samples (`n_save`)."""
     sim, run, sens = config.simulation, config.execution, config.sensitivity
     tangents = len(sens.wrt) if sens is not None else 0
-    passes = ((run.width if run.batching == "slots" else run.chunk_size, sim.max_steps),
+    passes = ((run.width, sim.max_steps),
               (RETRY_WIDTH, run.retry_max_steps))  # the second pass runs on few slots
-    per_step = 16 if run.batching == "slots" else 96
-    return max(width * (per_step * (steps + 1) + 64 * sim.n_save) * (1 + tangents)
+    return max(width * (16 * (steps + 1) + 64 * sim.n_save) * (1 + tangents)
                for width, steps in passes)  # fmt: skip
 
 
@@ -100,7 +98,7 @@ def check_size(config: SweepConfig, members: int, out_dir: str | os.PathLike) ->
             f"{_human(worker_bytes(config))} ({_human(held)} for "
             f"{max(config.execution.workers, 1)}; {_human(memory)} available): lower "
             "simulation.max_steps, execution.retry_max_steps, simulation.n_save or the "
-            "batch width (execution.width / chunk_size), or use fewer workers"
+            "batch width (execution.width), or use fewer workers"
         )
     tracking = 2 * members
     if tracking > TRACKING_SHARE * memory or disk > free:
