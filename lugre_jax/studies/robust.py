@@ -41,6 +41,7 @@ from ..config_io import (
     choice,
     number,
 )
+from ..execution.session import SessionSpec
 from ..model.names import ALL_NAMES, SIGNS, suggest
 from ..solver.columns import (
     DERIVED_METRICS,
@@ -49,10 +50,8 @@ from ..solver.columns import (
     derivative_name,
     metric_names,
 )
-from ..sweep import queue, sampling
+from ..sweep import sampling
 from ..sweep.config import SweepConfig, parse_config
-from ..execution.executors import IN_FLIGHT
-from ..execution.session import Rows, SessionSpec
 from ..sweep.uncertainty import json_safe
 from ..uq import summary as uq_summary
 
@@ -355,13 +354,10 @@ class Sample:
     def solve(self, design: dict[str, float]) -> dict[str, np.ndarray]:
         """Every member's columns at `design` (metrics, `overshoot`, their derivatives, the
         status labels), in member order."""
+        from ..sweep.engine import solve_members
+
         values = {**self.values, **{k: np.full(self.count, v) for k, v in design.items()}}
-        segments = queue.segments([values], self.spec.base_values(), self.spec.segment,
-                                  order="cost", total=self.count,
-                                  holders=IN_FLIGHT * max(1, self.workers))  # fmt: skip
-        rows = Rows.concatenate(list(self.executor.run(self.spec, segments)))
-        order = np.argsort(rows.columns["member"])
-        columns = {k: v[order] for k, v in rows.columns.items()}
+        columns = solve_members(self.executor, self.spec, values).columns
         self.solved += self.count
         return add_derived(columns, self.config.names)
 

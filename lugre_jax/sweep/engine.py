@@ -144,6 +144,21 @@ def _solve_pass(executor, spec, segments, store, pass_name, bar, stats) -> None:
             bar.update(len(rows))
 
 
+def solve_members(executor: Executor, spec: SessionSpec,
+                  values: dict[str, np.ndarray]) -> Rows:  # fmt: skip
+    """The members `values` (their ids, `member`, and each varied parameter) solved by
+    `executor` under `spec` in one pass (no second pass for members out of steps), cut into
+    segments as a sweep's are: their rows, in the order of their ids. For a caller that
+    solves the same members again and again (a design study), the executor kept open."""
+    segments = queue_mod.segments([values], spec.base_values(), spec.segment, order="cost",
+                                  total=len(values["member"]),
+                                  **_segment_sizes(executor, spec))  # fmt: skip
+    rows = Rows.concatenate(list(executor.run(spec, segments)))
+    order = np.argsort(rows.columns["member"], kind="stable")
+    return Rows({k: v[order] for k, v in rows.columns.items()}, rows.seconds, rows.slot_steps,
+                rows.member_steps, {k: v[order] for k, v in rows.values.items()})  # fmt: skip
+
+
 def _stuck(store: SweepStore, config: SweepConfig, members: int) -> np.ndarray:
     """The members whose first-pass row says `max_steps` and that have no second-pass row."""
     stuck = np.zeros(members, bool)
