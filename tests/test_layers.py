@@ -24,6 +24,11 @@ The checker parses every module's AST: `import` and `from ... import` statements
 they stand (relative and absolute), and the submodules named in a package's lazy map
 (`_lazy.lazy_getattr`). It is run below on the package, and on a scratch copy with an
 upward import planted, to show it catches one.
+
+Within a layer, no two modules import each other, however indirectly, and however late (a
+function body's import that only dodges a circle says that the two share a contract that
+belongs to one of them): the graph of every import the checker reads has no circle, which
+a scratch copy with one planted shows it would find.
 """
 
 from __future__ import annotations
@@ -179,14 +184,24 @@ PLANTED = {
 }
 
 
+def scratch_copy(tmp_path: Path) -> Path:
+    """A copy of the package to plant imports in."""
+    copy = tmp_path / PACKAGE
+    shutil.copytree(ROOT, copy, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    return copy
+
+
+def plant(copy: Path, file: str, text: str) -> None:
+    with open(copy / file, "a") as handle:
+        handle.write(text)
+
+
 @pytest.mark.parametrize("where", list(PLANTED))
 def test_a_planted_upward_import_is_caught(tmp_path, where):
     file, text, expected = PLANTED[where]
-    copy = tmp_path / PACKAGE
-    shutil.copytree(ROOT, copy, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    copy = scratch_copy(tmp_path)
     assert upward_imports(copy) == []
-    with open(copy / file, "a") as handle:
-        handle.write(text)
+    plant(copy, file, text)
     (found,) = upward_imports(copy)
     assert found.startswith(f"{PACKAGE}/{file}:") and expected in found
 
@@ -221,3 +236,82 @@ def test_no_import_cycles_at_module_level():
     for module in sorted(graph):
         if module not in state:
             visit(module, [module])
+
+
+def import_graph(root: Path) -> dict[str, set[str]]:
+    """{module: the modules of the package it imports}, every import the checker reads:
+    module level, function bodies, lazy maps."""
+    known = modules(root)
+    return {module: {target for _, target in imports(module, path, known) if target != module}
+            for module, path in known.items()}  # fmt: skip
+
+
+def circles(graph: dict[str, set[str]]) -> list[str]:
+    """One circle of each strongly connected part of `graph` that has one, as
+    'a → b → a' (Tarjan's algorithm, then a shortest way back to the part's first module)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    parts = []
+
+    def connect(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if nxt not in index:
+                connect(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            part = []
+            while not part or part[-1] != node:
+                part.append(stack.pop())
+            if len(part) > 1:
+                parts.append(set(part))
+
+    for node in sorted(graph):
+        if node not in index:
+            connect(node)
+    found = []
+    for part in parts:
+        start = min(part)
+        paths, seen = [[start]], {start}
+        while paths:  # breadth first, inside the part, back to `start`
+            path = paths.pop(0)
+            nxt = sorted(graph[path[-1]] & part)
+            if start in nxt:
+                found.append(" → ".join([*path, start]))
+                break
+            for step in nxt:
+                if step not in seen:
+                    seen.add(step)
+                    paths.append([*path, step])
+    return sorted(found)
+
+
+def test_no_import_circles_function_bodies_included():
+    assert circles(import_graph(ROOT)) == []
+
+
+# Where a circle is planted, what, and the circle the checker should report.
+PLANTED_CIRCLES = {
+    "a function body": (
+        "cache.py", "\n\ndef _planted():\n    from . import compiled\n",
+        "lugre_jax.cache → lugre_jax.compiled → lugre_jax.cache"),
+    "module level, within a package": (
+        "execution/session.py", "\nfrom .executors import InProcess  # noqa: E402\n",
+        "lugre_jax.execution.executors → lugre_jax.execution.session → "
+        "lugre_jax.execution.executors"),
+}
+
+
+@pytest.mark.parametrize("where", list(PLANTED_CIRCLES))
+def test_a_planted_circle_is_caught(tmp_path, where):
+    file, text, expected = PLANTED_CIRCLES[where]
+    copy = scratch_copy(tmp_path)
+    before = circles(import_graph(copy))
+    assert expected not in before
+    plant(copy, file, text)
+    assert set(circles(import_graph(copy))) - set(before) == {expected}
+
