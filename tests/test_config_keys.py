@@ -147,6 +147,15 @@ def test_width_is_refused_with_chunks():
     assert effect(raw) == ("refused", "execution.width")
 
 
+def test_the_removed_chunked_engine_is_refused_saying_what_to_use():
+    for execution, key in (({"batching": "chunks"}, "execution.batching"),
+                           ({"chunk_size": 64}, "execution.chunk_size")):  # fmt: skip
+        with pytest.raises(ConfigError) as info:
+            parse_config({**BASE, "execution": execution})
+        assert info.value.key == key and "removed" in str(info.value)
+        assert "execution.width" in str(info.value) and "\n" not in str(info.value)
+
+
 TARGET = """
 [design]
 kind = "target"

@@ -36,8 +36,8 @@ SCALES = ("linear", "log")
 ORDERS = ("cost", "none")
 BATCHING = ("slots",)
 # Values of `[execution] batching` that were removed: what the ConfigError says instead.
-REMOVED_BATCHING = {"chunks": "the chunked engine was removed; use batching = 'slots' "
-                    "(the default), execution.width members at once"}
+REMOVED_BATCHING = {"chunks": "was removed (the chunked engine); use 'slots', the default, "
+                    "which runs execution.width members at once"}
 
 _TABLES = ("sweep", "base", "params", "simulation", "execution", "sensitivity", "correlation",
            "spec", "output")
@@ -327,9 +327,9 @@ def _execution(path, table: dict) -> Execution:
                           "once")  # fmt: skip
     if batching in REMOVED_BATCHING:
         # With the slot loop's size beside it, that is named (as before the removal).
-        key, what = ("width", "is not used with") if "width" in table else ("batching", "")
-        raise ConfigError(path, f"execution.{key}", f"{what} batching = '{batching}': "
-                          f"{REMOVED_BATCHING[batching]}".strip())  # fmt: skip
+        key, what = ("width", f"is not used with batching = '{batching}', which") \
+            if "width" in table else ("batching", f"'{batching}'")  # fmt: skip
+        raise ConfigError(path, f"execution.{key}", f"{what} {REMOVED_BATCHING[batching]}")
     return Execution(**kw)
 
 
