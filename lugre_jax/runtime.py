@@ -64,7 +64,7 @@ def write_atomic(path: Path, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
-# "0" leaves a Dask worker unpinned (`lugre-jax worker --no-pin`; `sweep/dask_preload.py`).
+# "0" leaves a Dask worker unpinned (`lugre-jax worker --no-pin`; `execution/dask_preload.py`).
 PIN_VARIABLE = "LUGRE_JAX_PIN"
 
 
