@@ -6,10 +6,10 @@ import pytest
 
 from lugre_jax import cli
 from lugre_jax.errors import InputError, UsageError
+from lugre_jax.execution.dask_local import SchedulerError
 from lugre_jax.model.names import ParameterError
 from lugre_jax.paths import PathError
 from lugre_jax.sweep.config import ConfigError
-from lugre_jax.sweep.dask_local import SchedulerError
 from lugre_jax.sweep.results import NotASweep
 from lugre_jax.sweep.size import SizeError
 from lugre_jax.sweep.store import DamagedFile, StoreError

@@ -19,16 +19,16 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..execution.executors import IN_FLIGHT, Executor, InProcess
+from ..execution.progress import Progress
+from ..execution.session import Rows, SessionSpec
 from ..solver.status import Status
 from . import extend as extend_mod
 from . import queue as queue_mod
 from . import sampling, trajectories, uncertainty
 from .assemble import assemble, set_aside_damaged
 from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
-from .executors import IN_FLIGHT, Executor, InProcess
-from .progress import Progress
 from .provenance import provenance
-from .session import Rows, SessionSpec
 from .size import check_size
 from .store import SweepStore
 
@@ -66,8 +66,7 @@ def session_spec(config: SweepConfig, *, retry: bool = False,
     `trajectories_saved=False`: the members whose trajectories `[output]` does not save."""
     ex, sens = config.execution, config.sensitivity
     settings = config.simulation
-    width, segment = (ex.width, ex.segment) if ex.batching == "slots" else (ex.chunk_size,
-                                                                         ex.segment)  # fmt: skip
+    width, segment = ex.width, ex.segment
     if retry:
         settings = dataclasses.replace(settings, max_steps=ex.retry_max_steps)
         width, segment = RETRY_WIDTH, RETRY_SEGMENT
@@ -76,7 +75,7 @@ def session_spec(config: SweepConfig, *, retry: bool = False,
         out = config.output
         wrt = 0 if sens is None else len(sens.wrt)
         saved = out.saved(sampling.count(config), config.path)  # None: all
-        if saved is not None and ex.batching == "slots" and not retry:
+        if saved is not None and not retry:
             width = trajectories.subset_width(len(saved), width)
         segment = min(segment, trajectories.segment_limit(out, wrt, width))
         output = (out.times, out.variables, out.sensitivities,
@@ -85,7 +84,6 @@ def session_spec(config: SweepConfig, *, retry: bool = False,
         settings=settings,
         base=tuple(sorted(config.base.items())),
         sensitivity=None if sens is None else (sens.metrics, sens.wrt),
-        batching=ex.batching,
         width=width,
         segment=segment,
         output=output,
@@ -146,6 +144,21 @@ def _solve_pass(executor, spec, segments, store, pass_name, bar, stats) -> None:
             bar.update(len(rows))
 
 
+def solve_members(executor: Executor, spec: SessionSpec,
+                  values: dict[str, np.ndarray]) -> Rows:  # fmt: skip
+    """The members `values` (their ids, `member`, and each varied parameter) solved by
+    `executor` under `spec` in one pass (no second pass for members out of steps), cut into
+    segments as a sweep's are: their rows, in the order of their ids. For a caller that
+    solves the same members again and again (a design study), the executor kept open."""
+    segments = queue_mod.segments([values], spec.base_values(), spec.segment, order="cost",
+                                  total=len(values["member"]),
+                                  **_segment_sizes(executor, spec))  # fmt: skip
+    rows = Rows.concatenate(list(executor.run(spec, segments)))
+    order = np.argsort(rows.columns["member"], kind="stable")
+    return Rows({k: v[order] for k, v in rows.columns.items()}, rows.seconds, rows.slot_steps,
+                rows.member_steps, {k: v[order] for k, v in rows.values.items()})  # fmt: skip
+
+
 def _stuck(store: SweepStore, config: SweepConfig, members: int) -> np.ndarray:
     """The members whose first-pass row says `max_steps` and that have no second-pass row."""
     stuck = np.zeros(members, bool)
@@ -164,12 +177,12 @@ def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | N
     its solve at once. `local`: the workers of `local:N` if started already
     (`dask_local.start_local`)."""
     if scheduler is not None:
-        from .dask_local import start_local
+        from ..execution.dask_local import start_local
 
         # local:N's workers start first: their zygote imports distributed and JAX meanwhile.
         local = local if local is not None else start_local(scheduler)
         try:
-            from .dask_executor import DaskExecutor  # distributed: ~1 s to import
+            from ..execution.dask_executor import DaskExecutor  # distributed: ~1 s to import
         except BaseException:
             if local is not None:
                 local.close()
@@ -177,7 +190,7 @@ def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | N
         return DaskExecutor(scheduler, cache_dir=cache_dir, workers=local, spec=spec)
     if workers == 0:
         return InProcess()
-    from .workers import WorkerPool
+    from ..execution.workers import WorkerPool
 
     return WorkerPool(workers, cache_dir, spec=spec)
 
@@ -361,6 +374,6 @@ def _segment_sizes(executor, spec: SessionSpec) -> dict[str, int]:
     its slots drained: equal segments in rounds of its threads (`parts`)."""
     described = executor.describe()  # once: a Dask cluster's asks every worker
     processes = int(described.get("threads") or described.get("workers") or 1)
-    if described.get("kind") == "dask" and spec.batching == "slots":
+    if described.get("kind") == "dask":
         return {"parts": processes}
     return {"holders": IN_FLIGHT * processes}

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from ...errors import UsageError
-from ...sweep import processes
+from ...execution import processes
 from .config import BayesConfig
 from .model import Solves
 from .sampler import sample_chains
