@@ -9,6 +9,8 @@ read the same tables the same way; above `solver/`, whose `SolverSettings` a
 from __future__ import annotations
 
 import difflib
+import hashlib
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -69,14 +71,54 @@ def strings(path, key: str, value: Any, what: str) -> list[str]:
     return value
 
 
-def read_toml(path: Path) -> dict[str, Any]:
-    """The parsed TOML file; a missing file or a syntax error is a `ConfigError`."""
+def read_toml(path: Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The parsed TOML file, with `overrides` (`apply_overrides`); a missing file or a
+    syntax error is a `ConfigError`."""
     try:
-        return tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(path, "", "file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, "", f"TOML syntax error: {exc}") from None
+    return apply_overrides(path, raw, overrides or {})
+
+
+def apply_overrides(path, raw: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """`raw` with each dotted key of `overrides` (`"design.draws"`, `"params.m.low"`) set
+    to its value, as if the file said so: the tables on its way are made where missing,
+    and the parser that reads the file checks the result (an unknown key, a bad value)."""
+    for dotted, value in overrides.items():
+        parts = dotted.split(".")
+        if not all(parts):
+            raise ConfigError(path, dotted, "an override needs a dotted key, e.g. sweep.n")
+        table = raw
+        for depth, part in enumerate(parts[:-1]):
+            table = table.setdefault(part, {})
+            if not isinstance(table, dict):
+                where = ".".join(parts[: depth + 1])
+                raise ConfigError(path, dotted, f"{where} is not a table")
+        table[parts[-1]] = value
+    return raw
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """`KEY=VALUE` as (the dotted key, the value read as a TOML value: a number, a quoted
+    string, a bool, an array, an inline table); a value that is not TOML is the string
+    as typed (`solver=Kvaerno3`)."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise InputError(f"malformed override {text!r}: KEY=VALUE, e.g. design.draws=300")
+    try:
+        return key, tomllib.loads(f"value = {value.strip()}")["value"]
+    except tomllib.TOMLDecodeError:
+        return key, value.strip()
+
+
+def tables_sha256(raw: dict[str, Any]) -> str:
+    """The sha256 of a config's tables as read (overrides applied), keys in order."""
+    text = json.dumps(raw, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def parse_base(path, raw: dict[str, Any]) -> dict[str, float]:

@@ -33,6 +33,7 @@ from ..config_io import (
     parse_base,
     parse_simulation,
     read_toml,
+    tables_sha256,
 )
 from ..model.params import ALL_NAMES, Params, suggest
 from ..model.steady import steady_velocity
@@ -63,10 +64,14 @@ class DesignConfig:
     target_v_plateau: float | None = None
 
 
-def load_design(path: str | Path) -> DesignConfig:
-    """Read and validate a design config (TOML); `ConfigError` names the file and key."""
+def load_design(path: str | Path, overrides: dict[str, Any] | None = None) -> DesignConfig:
+    """Read and validate a design config (TOML); `ConfigError` names the file and key.
+
+    `overrides` maps dotted keys (`"design.draws"`) to values that replace the file's or
+    add to them, checked as the file's are (`config_io.apply_overrides`; the CLI's
+    `--set KEY=VALUE`)."""
     path = Path(path)
-    raw = read_toml(path)
+    raw = read_toml(path, overrides)
     design = raw.get("design", {})
     if not isinstance(design, dict):
         raise ConfigError(path, "design", "must be a table")
@@ -340,16 +345,29 @@ def _kind_module(kind: str):
     return importlib.import_module(f"{__package__}.{_KIND_MODULES[kind]}")
 
 
-def run_design(config, out_dir: str | Path) -> dict[str, Any]:
-    """Run a design study; write DIR/design.json and plots; return the summary."""
-    if config.kind in _KIND_MODULES:
-        return _kind_module(config.kind).run(config, out_dir)
+def run_design(config, out_dir: str | Path, *, overrides: dict[str, Any] | None = None
+               ) -> dict[str, Any]:  # fmt: skip
+    """Run a design study; write DIR/design.json and plots; return the summary.
+
+    design.json records the config's tables as run (`config`: the file's, with the
+    `overrides` it was loaded with) and their sha256 (`config_sha256`)."""
     out = Path(out_dir)
-    result = calibrate(config) if config.kind == "calibrate" else target_design(config)
-    result["config_path"] = config.path
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "design.json").write_text(json.dumps(result, indent=2) + "\n")
-    _plots(config, result, out)
+    raw = read_toml(Path(config.path), overrides)  # as it is when the study starts
+    if config.kind in _KIND_MODULES:
+        result = _kind_module(config.kind).run(config, out_dir)
+    else:
+        result = calibrate(config) if config.kind == "calibrate" else target_design(config)
+        result["config_path"] = config.path
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "design.json").write_text(json.dumps(result, indent=2) + "\n")
+        _plots(config, result, out)
+    # Added to what each kind wrote, so that every kind records its input the same way.
+    record = {"config": raw, "config_sha256": tables_sha256(raw),
+              "overrides": dict(overrides or {})}  # fmt: skip
+    written = json.loads((out / "design.json").read_text())
+    (out / "design.json").write_text(json.dumps({**written, **record}, indent=2,
+                                                default=str) + "\n")  # fmt: skip
+    result.update(record)
     return result
 
 

@@ -403,15 +403,12 @@ def _spec(path, table: Any, settings: SolverSettings) -> tuple[Limit, ...]:
 def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> SweepConfig:
     """Read and validate a sweep config (TOML).
 
-    `overrides` maps dotted keys (e.g. `"execution.workers"`) to values that replace the
-    file's, as the CLI flags do.
+    `overrides` maps dotted keys (e.g. `"execution.workers"`, `"params.m.low"`) to values
+    that replace the file's or add to them, checked as the file's are
+    (`config_io.apply_overrides`; the CLI's `--set KEY=VALUE`).
     """
     path = Path(path)
-    raw = read_toml(path)
-    for dotted, value in (overrides or {}).items():
-        table, _, key = dotted.partition(".")
-        raw.setdefault(table, {})[key] = value
-    return parse_config(raw, path)
+    return parse_config(read_toml(path, overrides), path)
 
 
 def parse_config(raw: dict[str, Any], path: str | Path = "<config>") -> SweepConfig:
