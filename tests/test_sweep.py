@@ -193,7 +193,7 @@ def test_retry_pass_rescues_stuck_members(reference_sweep, small_config, tmp_pat
 
 
 def test_existing_dir_refused_without_resume(reference_sweep, small_config):
-    with pytest.raises(StoreError, match="--resume"):
+    with pytest.raises(StoreError, match="resume=True"):
         run_sweep(small_config, reference_sweep.store.root, executor=InProcess(), progress=False)
 
 

@@ -18,11 +18,13 @@ _PUBLIC = {
     "SweepInterrupted": "engine",
     "run_sweep": "engine",
     "members": "sampling",
+    "Plan": "preflight",
+    "plan": "preflight",
     "StoreError": "store",
     "SizeError": "size",
 }
 __all__ = ["ConfigError", "SweepConfig", "load_config", "SweepInterrupted", "run_sweep",
-           "members", "StoreError", "SizeError"]  # fmt: skip  # noqa: RUF022
+           "members", "Plan", "plan", "StoreError", "SizeError"]  # fmt: skip  # noqa: RUF022
 
 
 __getattr__ = lazy_getattr(__name__, _PUBLIC)
@@ -31,6 +33,7 @@ __getattr__ = lazy_getattr(__name__, _PUBLIC)
 if TYPE_CHECKING:
     from .config import ConfigError, SweepConfig, load_config
     from .engine import SweepInterrupted, run_sweep
+    from .preflight import Plan, plan
     from .sampling import members
     from .size import SizeError
     from .store import StoreError

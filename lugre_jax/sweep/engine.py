@@ -19,6 +19,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..errors import AdvisingError
 from ..solver.status import Status
 from . import extend as extend_mod
 from . import queue as queue_mod
@@ -26,21 +27,21 @@ from . import sampling, trajectories, uncertainty
 from .assemble import assemble, set_aside_damaged
 from .config import RETRY_SEGMENT, RETRY_WIDTH, SweepConfig
 from .executors import IN_FLIGHT, Executor, InProcess
+from .preflight import plan
 from .progress import Progress
 from .provenance import provenance
 from .session import Rows, SessionSpec
-from .size import check_size
 from .store import SweepStore
 
 
-class SweepInterrupted(Exception):
-    """Ctrl-C during a sweep: what was done is saved; `--resume` continues."""
+class SweepInterrupted(AdvisingError):
+    """Ctrl-C during a sweep: what was done is saved; `resume=True` continues."""
 
     def __init__(self, store: SweepStore, done: int, total: int):
         self.store, self.done, self.total = store, done, total
         super().__init__(
             f"interrupted: {done} of {total} members saved in {store.root}; "
-            "continue with --resume"
+            "continue with {resume}"
         )
 
 
@@ -203,28 +204,17 @@ def run_sweep(
     `extend`: add this many members to the finished sweep of `config` that `out_dir`
     holds (`extend.py`), solving only those. A resume of an extended sweep continues it.
 
-    Raises `ConfigError` (bad or non-physical members), `SizeError` (too large for this
-    machine) and `StoreError` (DIR unusable or in use) before writing anything;
+    Raises what `preflight.plan` raises, and `StoreError` (DIR in use), before writing anything;
     `SweepInterrupted` on Ctrl-C and `store.WriteFailed` on a failed write, both after saving
     the finished members.
     """
     started = dt.datetime.now(dt.UTC)
     t0 = time.perf_counter()
-    store = SweepStore(out_dir)
-    before = None  # with `extend`: the config of the finished sweep DIR holds
-    if extend:
-        before = extend_mod.held(config, store)
-        config = extend_mod.grown(config, store, extend)
-        resume = True
-    elif resume:
-        config = extend_mod.held(config, store)
-    members = sampling.count(config)
-    sizing = check_size(config, members, out_dir)
+    checked = plan(config, out_dir, resume=resume, replace=replace, extend=extend,
+                   check_members=False)  # below, while the workers start
+    config, store, members, sizing = checked.config, checked.store, checked.members, checked.sizing
+    before, resume = checked.before, checked.resume
     sha = config.sha256()
-    if before is None:
-        discard = store.check(sha, members, resume=resume, replace=replace)
-    else:
-        discard = store.check(before.sha256(), sampling.count(before), resume=True)
     own_executor = executor is None
     spec = session_spec(config)  # refuses [output] members the sweep does not have
     # Started now: the workers import JAX and load the compiled solve while this process
@@ -232,11 +222,10 @@ def run_sweep(
     if own_executor:
         executor = make_executor(config.execution.workers, spec=spec)
     try:
-        sampling.check(config)
+        checked.check_members()
         store.lock()
-        if discard:
+        if checked.discard:
             store.discard()
-            resume = False
         if before is not None:
             extend_mod.record(store, before, config)
     except BaseException:

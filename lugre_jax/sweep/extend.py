@@ -42,26 +42,26 @@ def grown(config: SweepConfig, store: SweepStore, added: int) -> SweepConfig:
     Raises `ConfigError` for a design that cannot grow, `StoreError` where DIR holds no
     finished sweep of this config."""
     if config.method not in DRAWN:
-        raise ConfigError(config.path, "sweep.method", f"--extend adds drawn points "
+        raise ConfigError(config.path, "sweep.method", f"{{extend}} adds drawn points "
                           f"({', '.join(DRAWN)}); method = '{config.method}' has a fixed set "
                           "of members")  # fmt: skip
     if config.sensitivity is not None and config.sensitivity.global_method:
-        raise ConfigError(config.path, "sensitivity.global", "--extend cannot grow a Saltelli "
+        raise ConfigError(config.path, "sensitivity.global", "{extend} cannot grow a Saltelli "
                           "design (its blocks depend on N): start a sweep with a larger n, a "
                           "power of 2")  # fmt: skip
     if added < 1:
-        raise StoreError(f"--extend needs a number of members ≥ 1, got {added}")
+        raise StoreError(f"{{extend}} needs a number of members ≥ 1, got {added}")
     current = held(config, store)
     members = sampling.count(current)
     if not store.manifest_path.exists() or not store.run_path.exists():
         raise StoreError(f"{store.root} holds no finished sweep to extend (run it first)")
     manifest = json.loads(store.manifest_path.read_text())
     if manifest.get("config_sha256") != current.sha256():
-        raise StoreError(f"{store.root} holds a sweep of a different config; --extend needs "
-                         "the config it was run with")  # fmt: skip
+        raise StoreError(f"{store.root} holds a sweep of a different config; {{extend}} "
+                         "needs the config it was run with")  # fmt: skip
     if not store.done(members).all():
-        raise StoreError(f"{store.root} holds an unfinished sweep: complete it with --resume "
-                         "before extending it")  # fmt: skip
+        raise StoreError(f"{store.root} holds an unfinished sweep: complete it with "
+                         "{resume} before extending it")  # fmt: skip
     extensions = current.extensions + ((added,) if config.method == "lhs" else ())
     return dataclasses.replace(current, n=current.n + added, extensions=extensions)
 

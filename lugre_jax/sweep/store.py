@@ -100,7 +100,7 @@ DAMAGED = ".damaged"
 def check_target(root: Path) -> None:
     """Refuse an output path that cannot be a sweep directory, before any work."""
     if root.exists() and not root.is_dir():
-        raise StoreError(f"{root} exists and is not a directory; choose another --out")
+        raise StoreError(f"{root} exists and is not a directory; choose another {{out}}")
     parent = next((p for p in (root, *root.parents) if p.exists()), Path("."))
     if not os.access(parent, os.W_OK | os.X_OK):
         raise StoreError(f"{root}: cannot write in {parent} (permission denied)")
@@ -143,8 +143,8 @@ class SweepStore:
             return True
         if not resume and used:
             raise StoreError(
-                f"{self.root} already holds a sweep; use --resume to continue it, "
-                "--replace to start it over, or choose another --out"
+                f"{self.root} already holds a sweep; use {{resume}} to continue it, "
+                "{replace} to start it over, or choose another {out}"
             )
         if not resume:
             self._check_only_own_files(own=())
@@ -154,8 +154,8 @@ class SweepStore:
         manifest = json.loads(self.manifest_path.read_text())
         raise StoreError(
             f"{self.root} holds a sweep of a different config "
-            f"(sha256 {manifest.get('config_sha256', '?')[:12]}…); resume needs the same "
-            "config (--replace starts it over)"
+            f"(sha256 {manifest.get('config_sha256', '?')[:12]}…); {{resume}} needs the "
+            "same config ({replace} starts it over)"
         )
 
     def _same_config(self, sha256: str, members: int) -> bool:
@@ -178,7 +178,7 @@ class SweepStore:
             and not (entry.is_dir() and entry.name in FIGURE_DIRS)
             for entry in self.root.iterdir()
         ):  # fmt: skip
-            raise StoreError(f"{self.root} exists and is not empty; choose another --out")
+            raise StoreError(f"{self.root} exists and is not empty; choose another {{out}}")
 
     def discard(self) -> None:
         """Remove the sweep DIR holds (its table, parts, manifest, run.json, and its report,
