@@ -128,3 +128,218 @@ def test_simulate_says_what_it_wrote(tmp_path, capsys):
     captured = capsys.readouterr()
     json.loads(captured.out)  # stdout stays one JSON object
     assert f"wrote {csv}" in captured.err
+
+
+def test_help_and_version_import_nothing_heavy():
+    """`--help`, `COMMAND --help` and `--version` answer from the command modules alone:
+    none of them imports JAX, NumPy, pandas or matplotlib at module level."""
+    import subprocess
+    import sys
+
+    code = """
+import sys
+from lugre_jax import cli
+for argv in (["--help"], ["sweep", "--help"], ["design", "--help"], ["worker", "--help"],
+             ["--version"]):
+    try:
+        cli.build_parser().parse_args(argv)
+    except SystemExit as exc:
+        assert exc.code == 0, argv
+heavy = ("jax", "numpy", "pandas", "matplotlib", "equinox", "scipy", "pyarrow")
+print(sorted(m for m in sys.modules if m.split(".")[0] in heavy))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120).stdout  # fmt: skip
+    assert "--set KEY=VALUE" in out and "lugre-jax 0" in out
+    assert out.strip().splitlines()[-1] == "[]"
+
+
+SPEC_SWEEP = """
+[sweep]
+method = "sobol"
+n = 4
+seed = 7
+[params.m]
+low = 50.0
+high = 110.0
+[params.C]
+low = 0.28e-6
+high = 0.42e-6
+[spec.v_plateau]
+low = 0.045
+high = 0.06
+[simulation]
+t1 = 1.0
+[execution]
+workers = 0
+"""
+SWEEP_SETS = {"sweep.n": 16, "params.m.low": 70.0, "spec.v_plateau.low": 0.05}
+
+
+def _sweep_argv(path, out, *extra):
+    sets = [a for key, value in SWEEP_SETS.items() for a in ("--set", f"{key}={value}")]
+    return ["sweep", str(path), "--out", str(out), "--no-progress", "--no-plots", *sets,
+            *extra]  # fmt: skip
+
+
+def _spec_reference(table: pd.DataFrame, low: float, high: float) -> tuple[float, float, float]:
+    """P(low ≤ v_plateau ≤ high) and its Clopper-Pearson interval, from SciPy's beta."""
+    import scipy.stats as st
+
+    values = table["v_plateau"].to_numpy()
+    n = int(np.isfinite(values).sum())
+    k = int(((values >= low) & (values <= high)).sum())
+    lo = st.beta.ppf(0.025, k, n - k + 1) if k else 0.0
+    hi = st.beta.ppf(0.975, k + 1, n - k) if k < n else 1.0
+    return k / n, lo, hi
+
+
+@pytest.fixture(scope="module")
+def spec_sweep(tmp_path_factory):
+    """A sweep run with `--set`, then grown with `--extend 8`: its config, DIR, and what
+    each run printed."""
+    import contextlib
+    import io
+
+    root = tmp_path_factory.mktemp("spec")
+    path = root / "spec.toml"
+    path.write_text(SPEC_SWEEP)
+    out = root / "out"
+    printed = []
+    for extra in ((), ("--extend", "8")):
+        buffer = io.StringIO()
+        with contextlib.redirect_stdout(buffer):
+            assert cli.main(_sweep_argv(path, out, *extra)) == 0
+        printed.append(buffer.getvalue())
+    return path, out, printed
+
+
+def test_sweep_set_overrides_keys_as_the_file_would(spec_sweep):
+    from lugre_jax.sweep import load_config
+
+    path, out, _ = spec_sweep
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["params"]["m"]["low"] == 70.0
+    assert run["config"]["spec"]["v_plateau"]["low"] == 0.05
+    extended = load_config(path, {**SWEEP_SETS, "sweep.n": 24})
+    assert run["config_sha256"] == extended.sha256()  # the overrides are in the hash
+    table = pd.read_parquet(out / "results.parquet")
+    assert len(table) == 24 and table["m"].min() >= 70.0
+
+
+def test_extend_says_new_and_in_all(spec_sweep):
+    _, _, (first, grown) = spec_sweep
+    assert first.splitlines()[0].startswith("16 members in ")
+    assert grown.splitlines()[0].startswith("8 new, 24 in all, in ")
+
+
+def test_sweep_with_a_spec_prints_its_probability(spec_sweep):
+    _, out, (_, grown) = spec_sweep
+    table = pd.read_parquet(out / "results.parquet")
+    p, lo, hi = _spec_reference(table, 0.05, 0.06)
+    (line,) = [x for x in grown.splitlines() if x.startswith("P(v_plateau in spec)")]
+    assert line.startswith(f"P(v_plateau in spec) = {p:.3f}, 95 % interval {lo:.3f} to {hi:.3f}")
+    assert "0.05 m/s ≤ v_plateau ≤ 0.06 m/s" in line
+
+
+def test_python_errors_name_arguments_and_the_cli_its_flags(spec_sweep, capsys):
+    """One refusal, in each caller's words: `resume=True` to Python, `--resume` on the
+    command line."""
+    from lugre_jax.errors import InputError
+    from lugre_jax.sweep import StoreError, load_config, run_sweep
+    from lugre_jax.sweep.executors import InProcess
+
+    path, out, _ = spec_sweep
+    config = load_config(path, {**SWEEP_SETS, "sweep.n": 24})
+    with pytest.raises(StoreError) as refused:
+        run_sweep(config, out, executor=InProcess(), progress=False)
+    message = str(refused.value)
+    assert "resume=True" in message and "replace=True" in message and "--" not in message
+    assert cli.main(_sweep_argv(path, out)) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "use --resume to continue it, --replace" in err
+    assert "resume=True" not in err
+    with pytest.raises(InputError, match="without resume=True or replace=True"):
+        run_sweep(config, out, executor=InProcess(), resume=True, extend=8)
+
+
+@pytest.mark.parametrize(("sets", "expected"), [
+    (["sweep.nn=8"], "sweep.nn: unknown key (did you mean 'n'?)"),
+    (["sweep.n=abc"], "sweep.n: must be a number, got 'abc'"),
+    (["params.m=3"], "params.m: "),
+    (["sweep.n"], "malformed override 'sweep.n'"),
+    (["sweep.n.deep=1"], "sweep.n is not a table"),
+])  # fmt: skip
+def test_a_bad_sweep_set_is_one_line_exit_2_nothing_written(tmp_path, capsys, sets, expected):
+    path = tmp_path / "spec.toml"
+    path.write_text(SPEC_SWEEP)
+    argv = ["sweep", str(path), "--out", str(tmp_path / "out")]
+    assert cli.main([*argv, *(a for s in sets for a in ("--set", s))]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and expected in err, err
+    assert not (tmp_path / "out").exists()
+
+
+BAYES_DESIGN = """
+[design]
+kind = "bayes"
+chains = 2
+warmup = 100
+draws = 1000
+[design.infer.C]
+dist = "lognormal"
+median = 0.34e-6
+sigma = 0.2
+[design.noise]
+t_gate0 = { sd_prior = 0.05, group = "gates" }
+t_gate1 = { sd_prior = 0.05, group = "gates" }
+t_gate2 = { sd_prior = 0.05, group = "gates" }
+"""
+
+
+@pytest.mark.parametrize(("sets", "expected"), [
+    (["design.draw=300"], "design.draw: unknown key (did you mean 'draws'?)"),
+    (["design.draws=5"], "design.draws: must be at least 10, got 5"),
+    (["design.draws=true"], "design.draws: must be a number, got True"),
+])  # fmt: skip
+def test_a_bad_design_set_is_one_line_exit_2_nothing_written(tmp_path, capsys, sets, expected):
+    path = tmp_path / "bayes.toml"
+    path.write_text(BAYES_DESIGN)
+    argv = ["design", str(path), "--out", str(tmp_path / "out")]
+    assert cli.main([*argv, *(a for s in sets for a in ("--set", s))]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and expected in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_design_set_reaches_the_loader_with_the_files_checks(tmp_path):
+    """`--set design.draws=300` is what the file saying so would be (`load_design`)."""
+    from lugre_jax.studies.design import load_design
+
+    path = tmp_path / "bayes.toml"
+    path.write_text(BAYES_DESIGN)
+    assert load_design(path).draws == 1000
+    overridden = load_design(path, {"design.draws": 300})
+    assert overridden.draws == 300 and overridden.warmup == 100 and overridden.chains == 2
+    assert overridden.priors == load_design(path).priors
+
+
+def test_design_set_runs_and_is_recorded(tmp_path, capsys):
+    """A target design whose target comes from `--set`: met, and design.json's config
+    says the value, its sha256 that of the tables as run."""
+    import hashlib
+
+    path = tmp_path / "target.toml"
+    path.write_text('[design]\nkind = "target"\nadjust = "C"\ntarget_v_plateau = 0.061\n'
+                    "starts = 1\n[bounds.C]\nlow = 0.2e-6\nhigh = 0.6e-6\n"
+                    "[simulation]\nt1 = 1.0\n")  # fmt: skip
+    out = tmp_path / "out"
+    assert cli.main(["design", str(path), "--out", str(out), "--set",
+                     "design.target_v_plateau=0.05"]) == 0  # fmt: skip
+    saved = json.loads((out / "design.json").read_text())
+    assert saved["config"]["design"]["target_v_plateau"] == 0.05
+    assert saved["overrides"] == {"design.target_v_plateau": 0.05}
+    text = json.dumps(saved["config"], sort_keys=True)
+    assert saved["config_sha256"] == hashlib.sha256(text.encode()).hexdigest()
+    exact = float(lj.steady_state(lj.Params(C=saved["fitted"]["C"])).v)
+    assert exact == pytest.approx(0.05, rel=1e-8)

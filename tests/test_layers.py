@@ -13,7 +13,7 @@ From the bottom up (a module may import its own layer and those below it):
   the readers of a finished sweep)
 - plots: `plots` (figures of tables; the studies draw theirs with it)
 - studies: `studies/`, `experiments/`, `peers/`
-- front: `cli`, `bench/`
+- front: `cli`, `commands/` (a module per command), `bench/`
 
 `plots` sits below `studies`, not beside the CLI: the report, the design studies and the
 experiments draw their own figures. What matters holds: the sweep never draws.
@@ -45,7 +45,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("api", ("",)),  # "": the package's __init__
     ("plots", ("plots",)),
     ("studies", ("studies", "experiments", "peers")),
-    ("front", ("cli", "bench")),
+    ("front", ("cli", "commands", "bench")),
 )
 
 

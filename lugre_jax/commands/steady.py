@@ -1,0 +1,58 @@
+"""`lugre-jax steady`: the exact plateau (a root find, no ODE) and its elasticities."""
+
+from __future__ import annotations
+
+import math
+
+from . import arguments
+
+
+def add(sub) -> None:
+    st = sub.add_parser("steady", help="the exact plateau and its elasticities",
+                        description="The exact steady state (a root find, no ODE) and the "
+                        "elasticity of the plateau velocity to every parameter.")  # fmt: skip
+    arguments.add_params(st)
+    st.add_argument("--all", action="store_true", help="include the regularization constants")
+    arguments.add_friction(st, "; coulomb and stribeck have no z_plateau")
+    st.add_argument("--json", action="store_true", help="print one JSON object")
+    st.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..model.names import (
+        ALL_NAMES,
+        DEFAULTS,
+        PARAM_NAMES,
+        UNITS,
+        ParameterError,
+        parse_assignment,
+        physical_problems,
+    )  # fmt: skip
+    from ..model.steady import steady_summary
+
+    values = {**DEFAULTS, **dict(parse_assignment(text) for text in args.set)}
+    if problems := physical_problems(values):
+        raise ParameterError(problems[0])
+    names = ALL_NAMES if args.all else PARAM_NAMES
+    out = steady_summary(values, tuple(names), args.friction)
+    if not out["converged"]:
+        print("no sliding steady state: the load does not overcome Coulomb friction "
+              "((m0 + m)·g <= Fc)")  # fmt: skip
+        return 1
+    out.pop("converged")
+    if args.json:  # z_plateau null: a friction model without bristle state
+        arguments.print_json(out)
+        return 0
+    print(f"v_plateau   {out['v_plateau']:.9g} m/s")
+    print(f"p2_plateau  {out['p2_plateau']:.9g} Pa")
+    print(f"F_plateau   {out['F_plateau']:.9g} N")
+    if math.isnan(out["z_plateau"]):
+        print(f"z_plateau   - ({args.friction} friction has no bristle state)")
+    else:
+        print(f"z_plateau   {out['z_plateau']:.9g} m")
+    print("\nelasticity (theta/v)·dv/dtheta, exact (implicit function theorem):")
+    print(f"{'param':<8} {'value':>12} {'unit':<16} {'elasticity':>12}")
+    for name in names:
+        print(f"{name:<8} {values[name]:>12.6g} {UNITS[name]:<16} "
+              f"{out['elasticities'][name]:>12.6f}")  # fmt: skip
+    return 0
