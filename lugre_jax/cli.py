@@ -12,7 +12,20 @@ import sys
 from collections.abc import Sequence
 
 from . import __version__
-from .commands import bench, cache, cluster, design, experiments, finished, simulate, steady
+from .commands import (
+    bench,
+    cache,
+    classic,
+    compare,
+    compare_sweeps,
+    design,
+    export,
+    report,
+    reproduce,
+    simulate,
+    steady,
+    worker,
+)
 from .commands import sweep as sweep_command
 from .commands.arguments import FLAGS, Parser
 from .errors import UsageError
@@ -27,8 +40,8 @@ _SOLVER_ENVIRONMENT = {"simulate", "steady", "sweep", "bench", "design", "reprod
 # Commands that do not solve here, or configure JAX themselves (`sweep`, where it solves).
 _NOT_CONFIGURED = {"sweep", "report", "worker", "cache", "export", "compare-sweeps"}
 # In the order `--help` lists them.
-_COMMANDS = (simulate, sweep_command, steady, finished, design, experiments, bench, cluster,
-             cache)  # fmt: skip
+_COMMANDS = (simulate, sweep_command, steady, report, compare_sweeps, export, design, classic,
+             compare, bench, worker, cache, reproduce)  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

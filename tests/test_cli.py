@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from test_sweep import SMALL
 
 import lugre_jax as lj
 from lugre_jax import cli
@@ -154,25 +155,9 @@ print(sorted(m for m in sys.modules if m.split(".")[0] in heavy))
     assert out.strip().splitlines()[-1] == "[]"
 
 
-SPEC_SWEEP = """
-[sweep]
-method = "sobol"
-n = 4
-seed = 7
-[params.m]
-low = 50.0
-high = 110.0
-[params.C]
-low = 0.28e-6
-high = 0.42e-6
-[spec.v_plateau]
-low = 0.045
-high = 0.06
-[simulation]
-t1 = 1.0
-[execution]
-workers = 0
-"""
+# test_sweep's small sweep, with a spec.
+SPEC_SWEEP = SMALL.replace("n = 24\nseed = 3", "n = 4\nseed = 7").replace(
+    "[simulation]", "[spec.v_plateau]\nlow = 0.045\nhigh = 0.06\n[simulation]")
 SWEEP_SETS = {"sweep.n": 16, "params.m.low": 70.0, "spec.v_plateau.low": 0.05}
 
 
@@ -263,23 +248,6 @@ def test_python_errors_name_arguments_and_the_cli_its_flags(spec_sweep, capsys):
         run_sweep(config, out, executor=InProcess(), resume=True, extend=8)
 
 
-@pytest.mark.parametrize(("sets", "expected"), [
-    (["sweep.nn=8"], "sweep.nn: unknown key (did you mean 'n'?)"),
-    (["sweep.n=abc"], "sweep.n: must be a number, got 'abc'"),
-    (["params.m=3"], "params.m: "),
-    (["sweep.n"], "malformed override 'sweep.n'"),
-    (["sweep.n.deep=1"], "sweep.n is not a table"),
-])  # fmt: skip
-def test_a_bad_sweep_set_is_one_line_exit_2_nothing_written(tmp_path, capsys, sets, expected):
-    path = tmp_path / "spec.toml"
-    path.write_text(SPEC_SWEEP)
-    argv = ["sweep", str(path), "--out", str(tmp_path / "out")]
-    assert cli.main([*argv, *(a for s in sets for a in ("--set", s))]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and expected in err, err
-    assert not (tmp_path / "out").exists()
-
-
 BAYES_DESIGN = """
 [design]
 kind = "bayes"
@@ -297,15 +265,21 @@ t_gate2 = { sd_prior = 0.05, group = "gates" }
 """
 
 
-@pytest.mark.parametrize(("sets", "expected"), [
-    (["design.draw=300"], "design.draw: unknown key (did you mean 'draws'?)"),
-    (["design.draws=5"], "design.draws: must be at least 10, got 5"),
-    (["design.draws=true"], "design.draws: must be a number, got True"),
+@pytest.mark.parametrize(("command", "sets", "expected"), [
+    ("sweep", ["sweep.nn=8"], "sweep.nn: unknown key (did you mean 'n'?)"),
+    ("sweep", ["sweep.n=abc"], "sweep.n: must be a number, got 'abc'"),
+    ("sweep", ["params.m=3"], "params.m: "),
+    ("sweep", ["sweep.n"], "malformed override 'sweep.n'"),
+    ("sweep", ["sweep.n.deep=1"], "sweep.n is not a table"),
+    ("design", ["design.draw=300"], "design.draw: unknown key (did you mean 'draws'?)"),
+    ("design", ["design.draws=5"], "design.draws: must be at least 10, got 5"),
+    ("design", ["design.draws=true"], "design.draws: must be a number, got True"),
 ])  # fmt: skip
-def test_a_bad_design_set_is_one_line_exit_2_nothing_written(tmp_path, capsys, sets, expected):
-    path = tmp_path / "bayes.toml"
-    path.write_text(BAYES_DESIGN)
-    argv = ["design", str(path), "--out", str(tmp_path / "out")]
+def test_a_bad_set_is_one_line_exit_2_nothing_written(tmp_path, capsys, command, sets,
+                                                      expected):  # fmt: skip
+    path = tmp_path / "config.toml"
+    path.write_text(SPEC_SWEEP if command == "sweep" else BAYES_DESIGN)
+    argv = [command, str(path), "--out", str(tmp_path / "out")]
     assert cli.main([*argv, *(a for s in sets for a in ("--set", s))]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and expected in err, err
@@ -343,3 +317,15 @@ def test_design_set_runs_and_is_recorded(tmp_path, capsys):
     assert saved["config_sha256"] == hashlib.sha256(text.encode()).hexdigest()
     exact = float(lj.steady_state(lj.Params(C=saved["fitted"]["C"])).v)
     assert exact == pytest.approx(0.05, rel=1e-8)
+
+
+def test_worker_passes_unknown_options_on_and_others_refuse_them(capsys):
+    """The worker's own options are parsed once, wherever they stand before a `--`; what
+    it does not know goes to `dask worker`. Any other command refuses an unknown option."""
+    args = cli.parse(["worker", "tcp://h:8786", "--memory-limit", "4GB", "--nworkers", "2",
+                      "--", "--nworkers", "3"])  # fmt: skip
+    assert args.nworkers == 2 and args.scheduler == "tcp://h:8786"
+    assert [a for a in args.passed_on if a != "--"] == ["--memory-limit", "4GB", "--nworkers",
+                                                        "3"]  # fmt: skip
+    assert cli.main(["steady", "--memory-limit", "4GB"]) == 2
+    assert "unrecognized arguments: --memory-limit 4GB" in capsys.readouterr().err

@@ -1,5 +1,6 @@
 """What the commands' parsers share: a parser whose errors are one line, the argument
-types, and the arguments several commands take, written once."""
+types, and the arguments several commands take (Dask's TLS flags among them), written
+once."""
 
 from __future__ import annotations
 
@@ -19,24 +20,32 @@ class Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def positive_float(text: str) -> float:
+def command(sub, name: str, summary: str, module: str, run) -> argparse.ArgumentParser:
+    """The subcommand `name`: `summary` in the list of commands, the docstring of its
+    module (`__doc__`) atop its --help, `run(args)` what it does."""
+    parser = sub.add_parser(name, help=summary, description=" ".join(module.split()))
+    parser.set_defaults(func=run)
+    return parser
+
+
+def _value(text: str, kind: type, what: str, valid, needed: str):
+    """`text` as a `kind`, or argparse's error naming `what` was typed and what is needed."""
     try:
-        value = float(text)
+        value = kind(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-    if not value > 0 or not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+        raise argparse.ArgumentTypeError(f"'{text}' is not a {what}") from None
+    if not valid(value):
+        raise argparse.ArgumentTypeError(f"must be {needed}, got {text}")
     return value
+
+
+def positive_float(text: str) -> float:
+    return _value(text, float, "number", lambda v: v > 0 and math.isfinite(v),
+                  "a positive number")  # fmt: skip
 
 
 def count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be at least 0, got {text}")
-    return value
+    return _value(text, int, "whole number", lambda v: v >= 0, "at least 0")
 
 
 def add_params(parser: argparse.ArgumentParser) -> None:
@@ -94,3 +103,31 @@ def print_json(value: Any) -> None:
     from ..sweep.uncertainty import json_safe
 
     print(json.dumps(json_safe(value)))
+
+
+def add_tls(parser: argparse.ArgumentParser, whose: str) -> None:
+    """Dask's TLS options (`sweep --scheduler`, `worker`), named as `dask scheduler` and
+    `dask worker` name them."""
+    parser.add_argument("--tls-ca-file", metavar="CA.pem",
+                        help="a tls:// cluster's CA certificate (Dask's distributed.comm.tls)")
+    parser.add_argument("--tls-cert", metavar="CERT.pem", help=f"{whose} certificate")
+    parser.add_argument("--tls-key", metavar="KEY.pem", help=f"{whose} private key")
+
+
+def tls_client(args):
+    """The Dask config of `--tls-*` (`dask_local.tls_config`), for the client made within;
+    a no-op without them."""
+    import contextlib
+
+    from ..sweep.dask_local import tls_config
+
+    settings = tls_config(args.tls_ca_file, args.tls_cert, args.tls_key)
+    if not settings:
+        return contextlib.nullcontext()
+    if not args.scheduler.strip().startswith("tls://"):
+        raise UsageError("--tls-ca-file, --tls-cert and --tls-key need a tls://HOST:PORT "
+                         "scheduler")  # fmt: skip
+    import dask
+    import distributed  # noqa: F401 - its config first, else leaving `set` would drop it
+
+    return dask.config.set(settings)

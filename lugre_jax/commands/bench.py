@@ -1,4 +1,6 @@
-"""`lugre-jax bench`: this project against CVODES, same members, one run."""
+"""Benchmark whole processes against SUNDIALS CVODES on the same members (about 15
+minutes; --quick: a smoke test): bench.json, bench.md and plots in DIR
+(docs/performance.md)."""
 
 from __future__ import annotations
 
@@ -11,10 +13,8 @@ SECTIONS = ("endtoend", "startup", "solvers")  # bench.SECTIONS, without importi
 
 
 def add(sub) -> None:
-    be = sub.add_parser("bench", help="this project against CVODES, same members, one run",
-                        description="Benchmark whole processes against SUNDIALS CVODES on the "
-                        "same members (about 15 minutes; --quick: a smoke test): bench.json, "
-                        "bench.md and plots in DIR (docs/performance.md).")  # fmt: skip
+    be = arguments.command(sub, "bench", "this project against CVODES, same members, one run",
+                           __doc__, run)  # fmt: skip
     be.add_argument("--quick", action="store_true", help="a smoke test: few members, 1 repeat")
     arguments.add_out(be, "results/bench")
     be.add_argument("--readme", metavar="FILE", help="regenerate FILE's bench table "
@@ -23,7 +23,6 @@ def add(sub) -> None:
                     help="run only this section (repeatable)")
     be.add_argument("--render", action="store_true",
                     help="no run: rewrite bench.md, plots (and --readme) from DIR/bench.json")
-    be.set_defaults(func=run)
 
 
 def run(args) -> int:

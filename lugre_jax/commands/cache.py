@@ -1,20 +1,19 @@
-"""`lugre-jax cache info|clear|prune`: the compilation cache (`lugre_jax/cache.py`), and
-how it is shown."""
+"""The cache of compiled solves ($LUGRE_JAX_CACHE, else ~/.cache/lugre_jax/jax_cache),
+kept within $LUGRE_JAX_CACHE_MAX (default 2G) by removing what was used least recently."""
 
 from __future__ import annotations
 
 import time
 
+from . import arguments
+
 
 def add(sub) -> None:
-    ca = sub.add_parser("cache", help="the compilation cache: info, clear, prune",
-                        description="The cache of compiled solves ($LUGRE_JAX_CACHE, else "
-                        "~/.cache/lugre_jax/jax_cache), kept within $LUGRE_JAX_CACHE_MAX "
-                        "(default 2G) by removing what was used least recently.")  # fmt: skip
+    # `lugre_jax/cache.py` keeps the cache; this command shows and trims it.
+    ca = arguments.command(sub, "cache", "the compilation cache: info, clear, prune", __doc__, run)
     ca.add_argument("action", choices=["info", "clear", "prune"],
                     help="info: size and entries by source version; clear: remove them all; "
                     "prune: keep only what the installed version uses")  # fmt: skip
-    ca.set_defaults(func=run)
 
 
 def run(args) -> int:

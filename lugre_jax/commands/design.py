@@ -1,5 +1,6 @@
-"""`lugre-jax design`: a gradient-based design study through the solver (calibrate,
-target, robust, bayes)."""
+"""A gradient-based design study through the solver: calibration to measured gate times,
+a target plateau, a robust or a Bayesian design (docs/sensitivities.md); writes
+DIR/design.json."""
 
 from __future__ import annotations
 
@@ -9,15 +10,11 @@ from . import arguments
 
 
 def add(sub) -> None:
-    de = sub.add_parser("design", help="calibrate to measurements, or meet a target plateau",
-                        description="A gradient-based design study through the solver: "
-                        "calibration to measured gate times, a target plateau, a robust or "
-                        "a Bayesian design (docs/sensitivities.md); writes "
-                        "DIR/design.json.")  # fmt: skip
+    de = arguments.command(sub, "design", "calibrate to measurements, or meet a target plateau",
+                           __doc__, run)  # fmt: skip
     de.add_argument("config", metavar="CONFIG.toml", help="the design study's config")
     arguments.add_out(de)
     arguments.add_overrides(de, "design.draws=300")
-    de.set_defaults(func=run)
 
 
 def run(args) -> int:

@@ -1,4 +1,4 @@
-"""`lugre-jax simulate`: one member from rest, its metrics, trajectory and plot."""
+"""Simulate one member from rest and print its metrics."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ def add(sub) -> None:
     from ..defaults import API
     from ..solver.settings import SOLVER_NAMES
 
-    sim = sub.add_parser("simulate", help="simulate one member: metrics, trajectory, plot",
-                         description="Simulate one member from rest and print its metrics.")
+    sim = arguments.command(sub, "simulate", "simulate one member: metrics, trajectory, plot",
+                            __doc__, run)  # fmt: skip
     arguments.add_params(sim)
     sim.add_argument("--t1", type=arguments.positive_float, default=API["t1"],
                      help=f"end time [s] (default {API['t1']:g})")
@@ -29,7 +29,6 @@ def add(sub) -> None:
                      "in SI units: s, m, m/s, m/s^2, m, Pa, N, m^3/s")
     sim.add_argument("--plot", metavar="FILE.png", help="plot the trajectory")
     sim.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
-    sim.set_defaults(func=run)
 
 
 def run(args) -> int:

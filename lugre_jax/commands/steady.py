@@ -1,4 +1,5 @@
-"""`lugre-jax steady`: the exact plateau (a root find, no ODE) and its elasticities."""
+"""The exact steady state (a root find, no ODE) and the elasticity of the plateau velocity
+to every parameter."""
 
 from __future__ import annotations
 
@@ -8,14 +9,11 @@ from . import arguments
 
 
 def add(sub) -> None:
-    st = sub.add_parser("steady", help="the exact plateau and its elasticities",
-                        description="The exact steady state (a root find, no ODE) and the "
-                        "elasticity of the plateau velocity to every parameter.")  # fmt: skip
+    st = arguments.command(sub, "steady", "the exact plateau and its elasticities", __doc__, run)
     arguments.add_params(st)
     st.add_argument("--all", action="store_true", help="include the regularization constants")
     arguments.add_friction(st, "; coulomb and stribeck have no z_plateau")
     st.add_argument("--json", action="store_true", help="print one JSON object")
-    st.set_defaults(func=run)
 
 
 def run(args) -> int:

@@ -1,18 +1,17 @@
-"""`lugre-jax sweep`: every member of a sweep config into DIR, on this machine or a Dask
-cluster; what it did, said at the end."""
+"""Run every member of a sweep config into DIR: results.parquet, run.json, plots/
+(docs/sweeps.md)."""
 
 from __future__ import annotations
 
 import sys
 
 from ..errors import UsageError
-from . import arguments, cluster
+from . import arguments
 
 
 def add(sub) -> None:
-    sw = sub.add_parser("sweep", help="run every member of a sweep config (TOML)",
-                        description="Run every member of a sweep config into DIR: "
-                        "results.parquet, run.json, plots/ (docs/sweeps.md).")  # fmt: skip
+    sw = arguments.command(sub, "sweep", "run every member of a sweep config (TOML)", __doc__,
+                           run)  # fmt: skip
     sw.add_argument("config", metavar="CONFIG.toml")
     arguments.add_out(sw, help="output directory (required: new or empty, or a sweep to resume)")
     sw.add_argument("--resume", action="store_true",
@@ -27,15 +26,13 @@ def add(sub) -> None:
     sw.add_argument("--workers", type=arguments.count, metavar="N",
                     help="worker processes (default: [execution] workers, 2); 0: this process")
     sw.add_argument("--chunk-size", type=arguments.count, metavar="K",
-                    help="members per chunk with [execution] batching = 'chunks' (default: "
-                    "[execution] chunk_size, 256)")
+                    help="members per chunk, batching = 'chunks' (default chunk_size, 256)")
     sw.add_argument("--scheduler", metavar="ADDRESS",
                     help="solve on a Dask cluster: tcp://HOST:8786 or tls://HOST:8786, or "
                     "local:N for N local worker processes")  # fmt: skip
-    cluster.add_tls(sw, "this client's")
+    arguments.add_tls(sw, "this client's")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--no-plots", action="store_true", help="no DIR/plots/")
-    sw.set_defaults(func=run)
 
 
 def run(args) -> int:
@@ -87,7 +84,7 @@ def _setup(args, local):
 
     # Every check before reaching out to a cluster.
     plan(config, args.out, resume=args.resume, replace=args.replace, extend=args.extend or 0)
-    with cluster.tls_client(args):
+    with arguments.tls_client(args):
         executor = make_executor(0, scheduler=args.scheduler, spec=session_spec(config),
                                  local=local)  # fmt: skip
     for worker, problems in executor.problems.items():

@@ -1,48 +1,18 @@
-"""Dask: `lugre-jax worker`, and the TLS flags it shares with `sweep --scheduler`, each
-declared and parsed once here."""
+"""Start `dask worker` processes set up for lugre-jax sweeps: one thread each, one XLA
+thread, equinox's checks as NaN (docs/performance.md). Options this command does not know,
+and all after a `--`, are passed on to `dask worker`."""
 
 from __future__ import annotations
 
 import os
 import sys
 
-from ..errors import UsageError
 from . import arguments
 
 
-def add_tls(parser, whose: str) -> None:
-    """Dask's TLS options, named as `dask scheduler` and `dask worker` name them."""
-    parser.add_argument("--tls-ca-file", metavar="CA.pem",
-                        help="a tls:// cluster's CA certificate (Dask's distributed.comm.tls)")
-    parser.add_argument("--tls-cert", metavar="CERT.pem", help=f"{whose} certificate")
-    parser.add_argument("--tls-key", metavar="KEY.pem", help=f"{whose} private key")
-
-
-def tls_client(args):
-    """The Dask config of `--tls-*` (`dask_local.tls_config`), for the client made within;
-    a no-op without them."""
-    import contextlib
-
-    from ..sweep.dask_local import tls_config
-
-    settings = tls_config(args.tls_ca_file, args.tls_cert, args.tls_key)
-    if not settings:
-        return contextlib.nullcontext()
-    if not args.scheduler.strip().startswith("tls://"):
-        raise UsageError("--tls-ca-file, --tls-cert and --tls-key need a tls://HOST:PORT "
-                         "scheduler")  # fmt: skip
-    import dask
-    import distributed  # noqa: F401 - its config first, else leaving `set` would drop it
-
-    return dask.config.set(settings)
-
-
 def add(sub) -> None:
-    wk = sub.add_parser("worker", help="start Dask workers for sweeps (--scheduler ADDRESS)",
-                        description="Start `dask worker` processes set up for lugre-jax "
-                        "sweeps: one thread each, one XLA thread, equinox's checks as NaN "
-                        "(docs/performance.md). Options this command does not know, and "
-                        "all after a `--`, are passed on to `dask worker`.")  # fmt: skip
+    wk = arguments.command(sub, "worker", "start Dask workers for sweeps (--scheduler ADDRESS)",
+                           __doc__, run)  # fmt: skip
     wk.add_argument("scheduler", metavar="ADDRESS",
                     help="the scheduler, tcp://HOST:8786 or tls://HOST:8786")
     wk.add_argument("--nworkers", type=arguments.count, default=1, metavar="N",
@@ -51,14 +21,14 @@ def add(sub) -> None:
                     help="leave each worker free to run on any core (default: each "
                     "pinned to a core no other lugre-jax worker here holds, while one "
                     "is free)")  # fmt: skip
-    add_tls(wk, "the workers'")
-    wk.set_defaults(func=run, passes_on=True)
+    arguments.add_tls(wk, "the workers'")
+    wk.set_defaults(passes_on=True)
 
 
 def run(args) -> int:
     """`dask worker` set up for lugre-jax: one thread, the environment before JAX, a core
     of its own (`dask_preload`). This process becomes it (exec), so signals sent to it
-    reach the worker. `args.passed_on`: the options for `dask worker` (`cli.main`)."""
+    reach the worker. `args.passed_on`: the options for `dask worker` (`cli.parse`)."""
     from ..runtime import PIN_VARIABLE, worker_environment
     from ..sweep.dask_local import TLS_FLAGS, interface_toward
 
