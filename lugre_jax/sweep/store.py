@@ -139,7 +139,7 @@ DAMAGED = ".damaged"
 def check_target(root: Path) -> None:
     """Refuse an output path that cannot be a sweep directory, before any work."""
     if os.path.lexists(root) and not root.is_dir():
-        raise StoreError(f"{root} exists and is not a directory; choose another --out")
+        raise StoreError(f"{root} exists and is not a directory; choose another {{out}}")
     if problem := output_dir_problem(root):
         raise StoreError(f"{root}: {problem}")
 
@@ -181,8 +181,8 @@ class SweepStore:
             return True
         if not resume and used:
             raise StoreError(
-                f"{self.root} already holds a sweep; use --resume to continue it, "
-                "--replace to start it over, or choose another --out"
+                f"{self.root} already holds a sweep; use {{resume}} to continue it, "
+                "{replace} to start it over, or choose another {out}"
             )
         if not resume:
             self._check_only_own_files(own=())
@@ -192,8 +192,8 @@ class SweepStore:
         manifest = self.manifest()
         raise StoreError(
             f"{self.root} holds a sweep of a different config "
-            f"(sha256 {manifest.get('config_sha256', '?')[:12]}…); resume needs the same "
-            "config (--replace starts it over)"
+            f"(sha256 {manifest.get('config_sha256', '?')[:12]}…); {{resume}} needs the "
+            "same config ({replace} starts it over)"
         )
 
     def manifest(self) -> dict[str, Any]:
@@ -234,7 +234,7 @@ class SweepStore:
             and not entry.name.startswith(set_aside)
             for entry in self.root.iterdir()
         ):  # fmt: skip
-            raise StoreError(f"{self.root} exists and is not empty; choose another --out")
+            raise StoreError(f"{self.root} exists and is not empty; choose another {{out}}")
 
     def discard(self) -> None:
         """Remove the sweep DIR holds (its table, parts, manifest, run.json, and its report,
