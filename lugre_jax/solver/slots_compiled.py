@@ -22,31 +22,37 @@ def solver(layout: Layout):
         from ..compiled import exported, register_namedtuples
 
         register_namedtuples(Slots, Queue, Finished)
-        empty = empty_slots(layout)
-        slots = jax.tree.map(_spec, empty)
-        queue = Queue(jax.ShapeDtypeStruct((N_PARAMS, layout.queue), jnp.float64),
-                      jax.ShapeDtypeStruct((layout.queue,), jnp.int64),
-                      jax.ShapeDtypeStruct((), jnp.int64))  # fmt: skip
-        numbers = SolverSettings(gates=((0.5, 1.0),) * layout.structure.n_gates).numbers()
-        drain = jax.ShapeDtypeStruct((), jnp.bool_)
-        if layout.sensitivity is None:
-            example = (slots, queue, numbers.example(), drain)
-        else:
-            tangents = jax.tree.map(_spec, zero_tangents(empty, layout))
-            example = (slots, tangents, queue, numbers.example(), drain)
-        if layout.saveat is not None:  # the grid's times, an input as the numbers are
-            example += (jax.ShapeDtypeStruct((layout.saveat.n_times,), jnp.float64),)
-
-        def trace():  # only where the loop is not exported already
-            from .slot_loop import build, with_tangents
-
-            run = build(layout)
-            if layout.sensitivity is None:
-                return run
-            return with_tangents(run, layout)
-
-        _solvers[layout] = exported("slots", trace, example, layout)
+        _solvers[layout] = exported("slots", lambda: traced(layout), signature(layout), layout)
     return _solvers[layout]
+
+
+def signature(layout: Layout) -> tuple:
+    """The loop's call signature (`jax.ShapeDtypeStruct` leaves), as `solver` describes it."""
+    empty = empty_slots(layout)
+    slots = jax.tree.map(_spec, empty)
+    queue = Queue(jax.ShapeDtypeStruct((N_PARAMS, layout.queue), jnp.float64),
+                  jax.ShapeDtypeStruct((layout.queue,), jnp.int64),
+                  jax.ShapeDtypeStruct((), jnp.int64))  # fmt: skip
+    numbers = SolverSettings(gates=((0.5, 1.0),) * layout.structure.n_gates).numbers()
+    drain = jax.ShapeDtypeStruct((), jnp.bool_)
+    if layout.sensitivity is None:
+        example = (slots, queue, numbers.example(), drain)
+    else:
+        tangents = jax.tree.map(_spec, zero_tangents(empty, layout))
+        example = (slots, tangents, queue, numbers.example(), drain)
+    if layout.saveat is not None:  # the grid's times, an input as the numbers are
+        example += (jax.ShapeDtypeStruct((layout.saveat.n_times,), jnp.float64),)
+    return example
+
+
+def traced(layout: Layout):
+    """The loop's function to trace (only where the loop is not exported already)."""
+    from .slot_loop import build, with_tangents
+
+    run = build(layout)
+    if layout.sensitivity is None:
+        return run
+    return with_tangents(run, layout)
 
 
 def _spec(x) -> jax.ShapeDtypeStruct:
