@@ -67,8 +67,8 @@ def bare_parts(settings, members: dict, width: int, reps: int, repeats: int) -> 
     import jax.numpy as jnp
 
     from lugre_jax.model import friction
+    from lugre_jax.solver import step
     from lugre_jax.solver.batch import stack
-    from lugre_jax.solver.slots import FIRST_STEP
     from lugre_jax.solver.solve import make_controller, make_solver, term
 
     structure, numbers = settings.structure(), settings.numbers()
@@ -79,25 +79,17 @@ def bare_parts(settings, members: dict, width: int, reps: int, repeats: int) -> 
         return make_solver(structure, numbers), make_controller(numbers)
 
     def start(p, numbers):
-        solver, controller = parts(numbers)
+        t_next, state = step.start(*parts(numbers), vector_field, p, numbers.t1)
         zero = jnp.zeros(())
-        y0 = (zero,) * 4
-        t_next, _ = controller.init(vector_field, zero, numbers.t1, y0, FIRST_STEP, p, solver.func,
-                                    solver.error_order(vector_field))  # fmt: skip
-        state = solver.init(vector_field, zero, t_next, y0, p)
-        return (zero, t_next, (jnp.ones(()), jnp.ones(())), y0, state)
+        return (zero, t_next, (jnp.ones(()), jnp.ones(())), (zero,) * 4, state)
 
     def controlled(p, numbers, carry):
         """One attempted step and the controller's verdict, as diffeqsolve takes it."""
-        solver, controller = parts(numbers)
         t_prev, t_next, inv, y, state = carry
-        y1, error, _, state1, _ = solver.step(vector_field, t_prev, t_next, y, p, state, False)
-        error = jax.tree.map(lambda e: jnp.where(jnp.isnan(e), jnp.inf, e), error)
-        keep, t_prev1, t_next1, _, (inv0, inv1, _), _ = controller.adapt_step_size(
-            t_prev, t_next, y, y1, p, error, solver.error_order(vector_field), (*inv, False)
-        )
+        keep, t_prev1, t_next1, inv1, y1, state1, _ = step.attempt(
+            *parts(numbers), vector_field, t_prev, t_next, inv, y, state, p)
         t_next1 = jnp.minimum(t_next1, numbers.t1)
-        return (t_prev1, t_next1, (inv0, inv1), pick(keep, y1, y), pick(keep, state1, state)), keep
+        return (t_prev1, t_next1, inv1, pick(keep, y1, y), pick(keep, state1, state)), keep
 
     def pick(keep, a, b):
         return jax.tree.map(lambda u, v: jnp.where(keep, u, v), a, b)

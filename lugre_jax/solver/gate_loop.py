@@ -6,12 +6,12 @@ every metric online for wide batches. A sampler solves a batch of a few members 
 chains) tens of thousands of times, and at that width a step costs what its kernels cost
 to launch more than their arithmetic. This loop does only what gate times need: diffrax's
 step (`make_solver`) and PID controller with diffeqsolve's book-keeping of the interval
-(`clock.py`), the bracket of each gate level's crossing (the accepted points on both sides,
-as `metrics._crossing` finds them among the saved steps), the status, and it stops once the
-last gate is crossed. Its steps are diffeqsolve's, so its gate times are the same
-(`tests/test_gate_loop.py`: equal to `member_metrics`' and so are their derivatives), and
-for 2-16 members it is 1.15-1.33× as fast, values alone or with four tangents
-(`benchmarks/gate_loop.py`; docs/sensitivities.md, "Bayesian calibration").
+(`step.py`, as the slot loop's), the bracket of each gate level's crossing (the accepted
+points on both sides, as `metrics.compute` finds them among the saved steps), the status,
+and it stops once the last gate is crossed. Its steps are diffeqsolve's, so its gate times
+are the same (`tests/test_gate_loop.py`: equal to `member_metrics`' and so are their
+derivatives), and for 2-16 members it is 1.15-1.33× as fast, values alone or with four
+tangents (`benchmarks/gate_loop.py`; docs/sensitivities.md, "Bayesian calibration").
 
 Where it differs from `member_metrics`, by design:
 - it ends at the last gate, so a member that would run out of steps or fail after it
@@ -31,10 +31,9 @@ import jax.numpy as jnp
 
 from ..model import cylinder, friction
 from ..model.params import Params
-from . import clock
-from .metrics import crossing_time
+from . import step
+from .metrics import gate_time
 from .settings import Numbers, Structure
-from .slots import FIRST_STEP
 from .status import Status
 
 PREFIXES = ("t_gate", "v_gate")
@@ -56,31 +55,22 @@ def gate_metrics(params: Params, structure: Structure, numbers: Numbers) -> dict
     model = friction.get(structure.friction)
     vector_field = term(model)
     solver, controller = make_solver(structure, numbers, forward=True), make_controller(numbers)
-    order = solver.error_order(vector_field)
-    t1, floor = numbers.t1, clock.t1_floor(numbers.t1)
+    t1, floor = numbers.t1, step.t1_floor(numbers.t1)
     scale = cylinder.state_scale(params)
     limit = numbers.stop_fraction * cylinder.stroke(params)
     levels = jnp.asarray(numbers.gates).reshape(-1)  # upper, lower of gate 0, then gate 1...
-    zero = jnp.zeros(())
-    y0 = (zero,) * 4
-    t_next, _ = controller.init(vector_field, zero, t1, y0, FIRST_STEP, params, solver.func,
-                                order)  # fmt: skip
-    t_next = jnp.minimum(t_next, t1)
+    t_next, state = step.start(solver, controller, vector_field, params, t1)
 
     def attempt(carry):
         t_prev, t_next, inv, y, state, steps, bracket, crossed, status = carry
-        y1, y_error, _, state1, _ = solver.step(vector_field, t_prev, t_next, y, params, state,
-                                                False)  # fmt: skip
-        y_error = jax.tree.map(lambda e: jnp.where(jnp.isnan(e), jnp.inf, e), y_error)
-        keep, t_prev_new, t_next_new, _, (inv0, inv1, _), _ = controller.adapt_step_size(
-            t_prev, t_next, y, y1, params, y_error, order, (*inv, False)
-        )
-        t_prev_new, t_next_new = clock.next_interval(keep, t_prev_new, t_next_new, t1, floor)
+        keep, t_prev_new, t_next_new, (inv0, inv1), y1, state1, _ = step.attempt(
+            solver, controller, vector_field, t_prev, t_next, inv, y, state, params)
+        t_prev_new, t_next_new = step.next_interval(keep, t_prev_new, t_next_new, t1, floor)
         t_prev_new, t_next_new, inv0, inv1 = jax.lax.stop_gradient(
             (t_prev_new, t_next_new, inv0, inv1))  # fmt: skip
         x0, v0 = y[0] * scale[0], y[1] * scale[1]
         x1, v1 = y1[0] * scale[0], y1[1] * scale[1]
-        first = keep & ~crossed & (x1 >= levels) & (levels > 0)
+        first = step.reaches_gate(keep & ~crossed, x1, levels)
         point = jnp.stack([jnp.broadcast_to(c, levels.shape) for c in (t_prev, x0, v0, t_next,
                                                                         x1, v1)])  # fmt: skip
         bracket = jnp.where(first[None], point, bracket)
@@ -97,14 +87,14 @@ def gate_metrics(params: Params, structure: Structure, numbers: Numbers) -> dict
         state = jax.tree.map(lambda a, b: jnp.where(keep, a, b), state1, state)
         return t_prev_new, t_next_new, (inv0, inv1), y, state, steps, bracket, crossed, status
 
-    one = jnp.ones(())
-    start = (zero, t_next, (one, one), y0, solver.init(vector_field, zero, t_next, y0, params),
-             jnp.zeros((), jnp.int64), jnp.zeros((6, levels.shape[0])),
-             jnp.zeros(levels.shape, bool), jnp.asarray(-1))  # fmt: skip
+    zero, one = jnp.zeros(()), jnp.ones(())
+    start = (zero, t_next, (one, one), (zero,) * 4, state, jnp.zeros((), jnp.int64),
+             jnp.zeros((6, levels.shape[0])), jnp.zeros(levels.shape, bool),
+             jnp.asarray(-1))  # fmt: skip
     end = jax.lax.while_loop(lambda carry: carry[-1] < 0, attempt, start)
     steps, bracket, crossed, status = end[5:]
     usable = (status == Status.OK) | (status == Status.END_OF_STROKE)
-    times = jnp.where(crossed & usable, crossing_time(*bracket, levels), jnp.nan).reshape(-1, 2)
+    times = gate_time(crossed & usable, bracket, levels).reshape(-1, 2)
     out = {"status": status, "num_steps": steps}
     gates = numbers.gates
     for i in range(structure.n_gates):

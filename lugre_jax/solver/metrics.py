@@ -1,10 +1,11 @@
 """Scalar outputs of a run, computed in JAX from the solver's steps.
 
 The definitions live in the primitives below (a refined peak, a gate crossing, the settle
-time), which both solve paths use: `compute` reduces a whole solution saved step by step
-(`solve.py`, the chunked path), and `slot_loop.py` keeps online what each primitive needs
-while it steps. All of them are free of Python control flow on values, so they `vmap` and
-differentiate with the solve (gradients of `v_peak`, gate times, ...).
+time), which every solve path uses: `compute` reduces a whole solution saved step by step
+(`solve.py`, the chunked path), and `slot_loop.py` (and `gate_loop.py`, for gate times)
+keeps online what each primitive needs while it steps. All of them are free of Python
+control flow on values, so they `vmap` and differentiate with the solve (gradients of
+`v_peak`, gate times, ...).
 """
 
 from __future__ import annotations
@@ -76,6 +77,13 @@ def crossing_time(t0, x0, v0, t1, x1, v1, level):
         slope = hermite_slope(s, x0, x1, d0, d1)
         s = jnp.clip(s - safe_div(hermite(s, x0, x1, d0, d1) - level, slope), 0.0, 1.0)
     return t0 + s * h
+
+
+def gate_time(crossed, bracket, level):
+    """The time x reaches `level` (`crossing_time` on its step, `bracket` = (t0, x0, v0,
+    t1, x1, v1)), NaN where it did not (`crossed` false): the time of a gate crossing
+    found among the saved steps (`compute`) or kept online by a loop (`step.reaches_gate`)."""
+    return jnp.where(crossed, crossing_time(*bracket, level), jnp.nan)
 
 
 def settle_time(ts, vs, v_end):
@@ -174,8 +182,8 @@ def _crossing(raw: RawSolution, level):
     ts, xs, vs = raw.step_ts, raw.step_ys[0], raw.step_ys[1]
     above = xs >= level
     i = jnp.clip(jnp.argmax(above), 1, xs.shape[0] - 1)
-    t = crossing_time(ts[i - 1], xs[i - 1], vs[i - 1], ts[i], xs[i], vs[i], level)
-    return jnp.where(jnp.any(above) & (xs[0] < level), t, jnp.nan)
+    bracket = (ts[i - 1], xs[i - 1], vs[i - 1], ts[i], xs[i], vs[i])
+    return gate_time(jnp.any(above) & (xs[0] < level), bracket, level)
 
 
 def compute(

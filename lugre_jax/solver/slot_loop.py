@@ -14,15 +14,14 @@ import numpy as np
 
 from ..model import cylinder, friction
 from ..model.params import ALL_NAMES, Params
-from . import clock as clock_mod
 from . import metrics as metrics_mod
 from . import saveat as saveat_mod
+from . import step as step_mod
 from .columns import metric_names
 from .settings import Numbers
 from .slots import (
     ACCEPTED,
     DONE,
-    FIRST_STEP,
     IDLE,
     INV,
     NEED_HISTORY,
@@ -163,12 +162,8 @@ def build(layout: Layout):
     def prepare(p: Params, numbers: Numbers):
         """The first step's end and the solver's state at rest of one member (y0 = 0)."""
         solver, controller = make_solver(structure, numbers), make_controller(numbers)
-        zero = jnp.zeros(())
-        y0 = (zero,) * 4
-        t_next, _ = controller.init(vector_field, zero, numbers.t1, y0, FIRST_STEP, p,
-                                    solver.func, solver.error_order(vector_field))  # fmt: skip
-        t_next = jnp.minimum(t_next, numbers.t1)
-        return t_next, solver_state.pack(solver.init(vector_field, zero, t_next, y0, p))
+        t_next, state = step_mod.start(solver, controller, vector_field, p, numbers.t1)
+        return t_next, solver_state.pack(state)
 
     def attempt(t_prev, t_next, inv, y, state, p: Params, numbers: Numbers):
         """One attempted step of one member: diffrax's step and its controller's verdict.
@@ -178,12 +173,10 @@ def build(layout: Layout):
         """
         solver = make_solver(structure, numbers, forward=forward, in_loop=True)
         controller = make_controller(numbers)
-        y1, y_error, dense, state1, _ = solver.step(vector_field, t_prev, t_next, y, p,
-                                                    solver_state.unpack(state), False)  # fmt: skip
-        y_error = jax.tree.map(lambda e: jnp.where(jnp.isnan(e), jnp.inf, e), y_error)
-        keep, t_prev_new, t_next_new, _, (inv0, inv1, _), _ = controller.adapt_step_size(
-            t_prev, t_next, y, y1, p, y_error, solver.error_order(vector_field), (*inv, False)
-        )
+        keep, t_prev_new, t_next_new, (inv0, inv1), y1, state1, dense = step_mod.attempt(
+            solver, controller, vector_field, t_prev, t_next, inv, y,
+            solver_state.unpack(state), p,
+        )  # fmt: skip
         retry = solver_state.retry(solver_state.pack(state1))  # with a fresh J, same h
         if retry is not None:
             t_prev_new, t_next_new, inv0, inv1 = (jnp.where(retry, a, b) for a, b in zip(
@@ -214,8 +207,8 @@ def build(layout: Layout):
             t_prev, t_next, tuple(clock[INV]), tuple(slots.state[:4]), state, p, numbers,
         )  # fmt: skip
         keep = keep & running
-        t_prev_new, t_next_new = clock_mod.next_interval(keep, t_prev_new, t_next_new, t1,
-                                                         t1_floor)  # fmt: skip
+        t_prev_new, t_next_new = step_mod.next_interval(keep, t_prev_new, t_next_new, t1,
+                                                        t1_floor)  # fmt: skip
         ends = jnp.stack([jnp.stack(e) for e in ends])
         return Attempt(running, keep, t_prev, t_next, t_prev_new, t_next_new, inv, y1, state,
                        state1, ends)  # fmt: skip
@@ -258,7 +251,7 @@ def build(layout: Layout):
             new_flags[tag + "_wait"] = jnp.where(higher, 1.0, jnp.where(first_after, 0.0, wait))
         level = numbers.gates.reshape(-1, 1)
         crossed_gate = fl[flags["crossed"]]
-        first = keep & (crossed_gate == 0) & (y_point[0] >= level) & (level > 0)
+        first = step_mod.reaches_gate(keep & (crossed_gate == 0), y_point[0], level)
         bracket = jnp.stack([last[0], last[1], last[2], t_point, y_point[0], y_point[1]])
         gates = tr[tracks["gates"]].reshape(levels, 6, width)
         new_tracks["gates"] = jnp.where(first[:, None], bracket, gates).reshape(-1, width)
@@ -390,8 +383,7 @@ def build(layout: Layout):
         p2_peak, _ = peak("p", _P2)
         bracket = jnp.moveaxis(tr[tracks["gates"]].reshape(levels, 6, lanes), 1, 0)
         level = numbers.gates.reshape(-1, 1)
-        crossings = jnp.where(fl[flags["crossed"]] > 0,
-                              metrics_mod.crossing_time(*bracket, level), jnp.nan)  # fmt: skip
+        crossings = metrics_mod.gate_time(fl[flags["crossed"]] > 0, bracket, level)
         out = metrics_mod.outputs(
             status, t_end, y_end, p, model,
             is_settled=metrics_mod.settled(fl[flags["tail_max"]][0], fl[flags["tail_min"]][0],
@@ -493,7 +485,7 @@ def build(layout: Layout):
         queue_p = _params(queue.params, delta)
         t_next, state = jax.vmap(prepare, in_axes=(0, None), out_axes=(0, 0))(queue_p, numbers)
         prepared = (t_next, jnp.stack(state))
-        t1_floor = clock_mod.t1_floor(numbers.t1)
+        t1_floor = step_mod.t1_floor(numbers.t1)
         size = queue.member.shape[0] + width
         if values is None:
             values = blank_values(layout)

@@ -52,11 +52,6 @@ if TYPE_CHECKING:
 
 IDLE, RUNNING, DONE = 0, 1, 2
 N_PARAMS = len(ALL_NAMES)
-# The first step attempted, as diffeqsolve attempts it with dt0=None: diffrax selects an
-# initial step for a bare ODETerm only, and diffeqsolve passes its term wrapped (for the
-# direction of time), so it starts from 0.01 s (then dt_max clips it and rejections shrink
-# it). The same start keeps the two loops' steps the same.
-FIRST_STEP = 0.01
 PHASE, STEPS, ACCEPTED = 0, 1, 2  # rows of `Slots.counts`
 T_PREV, T_NEXT, INV = 0, 1, slice(2, 4)  # rows of `Slots.clock`
 POINT = 5  # a point: t, x, v, z, p2
