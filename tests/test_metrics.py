@@ -5,7 +5,7 @@ import jax
 import numpy as np
 
 from lugre_jax.solver import metrics
-from lugre_jax.solver.slot_loop import settle_time_of_history
+from lugre_jax.solver.metrics import settle_time_of_history
 
 
 def _reference(ts, vs, v_end):

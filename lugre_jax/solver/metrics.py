@@ -97,6 +97,30 @@ def settle_time(ts, vs, v_end):
     return jnp.where(last >= 0, exit_time, ts[0])
 
 
+def settle_time_of_history(history_t, history_v, accepted, t_end, v_end):
+    """`settle_time` of one member's points as the slot loop keeps them (rest at 0, then its
+    `accepted` points: the first columns of its history, then (t_end, v_end) held), without
+    building them: the deviation over the history's columns, the two points around the
+    exit read alone. Equal to it bit for bit (tested); built, the points were half the cost
+    of finalizing 16 slots (measured)."""
+    band = settle_band(v_end)
+    columns = history_v.shape[-1]
+    deviation = jnp.where(jnp.arange(columns) < accepted, jnp.abs(history_v - v_end), 0.0)
+    in_history = last_outside(deviation, band)  # column c is point c + 1
+    last = jnp.where(in_history >= 0, in_history + 1, jnp.where(jnp.abs(v_end) > band, 0, -1))
+    k = jnp.clip(last, 0, columns - 1)
+
+    def point(j):
+        c = jnp.clip(j - 1, 0, columns - 1)
+        held = j - 1 >= accepted
+        t = jnp.where(j == 0, 0.0, jnp.where(held, t_end, history_t[c]))
+        v = jnp.where(j == 0, 0.0, jnp.where(held, v_end, history_v[c]))
+        return t, jnp.abs(v - v_end)
+
+    (t0, d0), (t1, d1) = point(k), point(k + 1)
+    return jnp.where(last >= 0, band_exit(t0, t1, d0, d1, band), 0.0)
+
+
 def settle_band(v_end):
     return SETTLE_BAND * jnp.abs(v_end)
 

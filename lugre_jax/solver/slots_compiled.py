@@ -1,5 +1,6 @@
 """The compiled slot loop of a `slots.Layout`: loaded from disk where it was compiled
-before (`compiled.py`), else traced (`slot_loop.py`), exported and compiled once."""
+before (`compiled.py`), else traced (`slot_loop.py`, `slot_tangents.py`), exported and
+compiled once."""
 
 from __future__ import annotations
 
@@ -47,7 +48,8 @@ def signature(layout: Layout) -> tuple:
 
 def traced(layout: Layout):
     """The loop's function to trace (only where the loop is not exported already)."""
-    from .slot_loop import build, with_tangents
+    from .slot_loop import build
+    from .slot_tangents import with_tangents
 
     run = build(layout)
     if layout.sensitivity is None:

@@ -4,9 +4,10 @@ controller's verdict, diffeqsolve's book-keeping of the next interval, and the f
 accepted point at or past a gate level. The same start, steps and step ends as
 `diffeqsolve`, so the same values.
 
-Each function is one member's (scalars, or the loops' rows under `vmap`); the caller
-makes the solver and the controller (`solve.make_solver`, `make_controller`), so that this
-module imports no diffrax.
+`start` and `attempt` are one member's (the slot loop `vmap`s them over its slots); the
+others are elementwise, for one member or a batch's rows alike. The caller makes the
+solver and the controller (`solve.make_solver`, `make_controller`), so that this module
+imports no diffrax.
 """
 
 from __future__ import annotations
