@@ -1,10 +1,11 @@
 """Scalar outputs of a run, computed in JAX from the solver's steps.
 
 The definitions live in the primitives below (a refined peak, a gate crossing, the settle
-time), which both solve paths use: `compute` reduces a whole solution saved step by step
-(`solve.py`, the chunked path), and `slot_loop.py` keeps online what each primitive needs
-while it steps. All of them are free of Python control flow on values, so they `vmap` and
-differentiate with the solve (gradients of `v_peak`, gate times, ...).
+time), which every solve path uses: `compute` reduces a whole solution saved step by step
+(`solve.py`, the chunked path), and `slot_loop.py` (and `gate_loop.py`, for gate times)
+keeps online what each primitive needs while it steps. All of them are free of Python
+control flow on values, so they `vmap` and differentiate with the solve (gradients of
+`v_peak`, gate times, ...).
 """
 
 from __future__ import annotations
@@ -78,6 +79,13 @@ def crossing_time(t0, x0, v0, t1, x1, v1, level):
     return t0 + s * h
 
 
+def gate_time(crossed, bracket, level):
+    """The time x reaches `level` (`crossing_time` on its step, `bracket` = (t0, x0, v0,
+    t1, x1, v1)), NaN where it did not (`crossed` false): the time of a gate crossing
+    found among the saved steps (`compute`) or kept online by a loop (`step.reaches_gate`)."""
+    return jnp.where(crossed, crossing_time(*bracket, level), jnp.nan)
+
+
 def settle_time(ts, vs, v_end):
     """The last time v leaves the ±`SETTLE_BAND` band around `v_end` (linear between the
     points `ts`, `vs`, whose entries after the end hold `v_end`); 0 if it never does."""
@@ -87,6 +95,30 @@ def settle_time(ts, vs, v_end):
     k = jnp.clip(last, 0, ts.shape[-1] - 2)
     exit_time = band_exit(ts[k], ts[k + 1], deviation[k], deviation[k + 1], band)
     return jnp.where(last >= 0, exit_time, ts[0])
+
+
+def settle_time_of_history(history_t, history_v, accepted, t_end, v_end):
+    """`settle_time` of one member's points as the slot loop keeps them (rest at 0, then its
+    `accepted` points: the first columns of its history, then (t_end, v_end) held), without
+    building them: the deviation over the history's columns, the two points around the
+    exit read alone. Equal to it bit for bit (tested); built, the points were half the cost
+    of finalizing 16 slots (measured)."""
+    band = settle_band(v_end)
+    columns = history_v.shape[-1]
+    deviation = jnp.where(jnp.arange(columns) < accepted, jnp.abs(history_v - v_end), 0.0)
+    in_history = last_outside(deviation, band)  # column c is point c + 1
+    last = jnp.where(in_history >= 0, in_history + 1, jnp.where(jnp.abs(v_end) > band, 0, -1))
+    k = jnp.clip(last, 0, columns - 1)
+
+    def point(j):
+        c = jnp.clip(j - 1, 0, columns - 1)
+        held = j - 1 >= accepted
+        t = jnp.where(j == 0, 0.0, jnp.where(held, t_end, history_t[c]))
+        v = jnp.where(j == 0, 0.0, jnp.where(held, v_end, history_v[c]))
+        return t, jnp.abs(v - v_end)
+
+    (t0, d0), (t1, d1) = point(k), point(k + 1)
+    return jnp.where(last >= 0, band_exit(t0, t1, d0, d1, band), 0.0)
 
 
 def settle_band(v_end):
@@ -174,8 +206,8 @@ def _crossing(raw: RawSolution, level):
     ts, xs, vs = raw.step_ts, raw.step_ys[0], raw.step_ys[1]
     above = xs >= level
     i = jnp.clip(jnp.argmax(above), 1, xs.shape[0] - 1)
-    t = crossing_time(ts[i - 1], xs[i - 1], vs[i - 1], ts[i], xs[i], vs[i], level)
-    return jnp.where(jnp.any(above) & (xs[0] < level), t, jnp.nan)
+    bracket = (ts[i - 1], xs[i - 1], vs[i - 1], ts[i], xs[i], vs[i])
+    return gate_time(jnp.any(above) & (xs[0] < level), bracket, level)
 
 
 def compute(
