@@ -697,7 +697,11 @@ def run(argv: Sequence[str] | None = None) -> None:
     """The `lugre-jax` command: `main`, then exit at once. Everything is written by then;
     the interpreter's teardown of the modules loaded (pandas, pyarrow and matplotlib in a
     sweep, JAX in `simulate`) would take another 0.2-0.5 s. `main` has printed a bug's
-    traceback by then (exit code 1)."""
+    traceback by then (exit code 1). Ctrl-C lands only where the program can stop
+    (`interrupts`): installed first, before any thread is started."""
+    from . import interrupts
+
+    interrupts.install()
     code = main(argv)
     try:
         sys.stdout.flush()

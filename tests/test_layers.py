@@ -2,8 +2,8 @@
 
 From the bottom up (a module may import its own layer and those below it):
 
-- base: `_lazy`, `runtime`, `defaults` (plain data), `compiled` and `cache` (exports and
-  the compilation cache: they know nothing of the model)
+- base: `_lazy`, `runtime`, `interrupts` (Ctrl-C), `defaults` (plain data), `compiled` and
+  `cache` (exports and the compilation cache: they know nothing of the model)
 - model: `model/`
 - uq: `uq/` (distributions of inputs, copulas, summaries)
 - solver: `solver/`
@@ -36,7 +36,7 @@ PACKAGE = "lugre_jax"
 ROOT = Path(__file__).resolve().parents[1] / PACKAGE
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("base", ("_lazy", "runtime", "errors", "defaults", "compiled", "cache")),
+    ("base", ("_lazy", "runtime", "errors", "interrupts", "defaults", "compiled", "cache")),
     ("model", ("model",)),
     ("uq", ("uq",)),
     ("solver", ("solver",)),

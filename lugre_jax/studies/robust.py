@@ -543,6 +543,9 @@ def run(config: RobustConfig, out_dir: str | Path) -> dict[str, Any]:
                                                 seed=config.seed + 1)  # fmt: skip
         validation = Sample(config, validation_config, executor, workers)
         held_out = validation.solve(best["design"])
+    except BaseException:  # Ctrl-C or a failure: the workers are stopped, not waited for
+        executor.terminate()
+        raise
     finally:
         executor.close()
     result = _result(config, problem, best, iterates, message, held_out,

@@ -25,6 +25,7 @@ import re
 import subprocess
 import sys
 
+from .. import interrupts
 from ..errors import UsageError
 from ..runtime import worker_environment
 from .processes import MAX_RESPAWNS, core_of, die_with_parent, pin_to, zygote_main
@@ -123,11 +124,12 @@ class LocalWorkers:
         self.size = workers
         # This process's sys.path, as multiprocessing's spawn passes it: tasks may name
         # functions of modules found only there (a test's, a script's).
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "lugre_jax.sweep.dask_local", str(workers),
-             json.dumps(sys.path)],
-            env={**os.environ, **worker_environment()}, stdin=subprocess.PIPE,
-        )  # fmt: skip
+        with interrupts.children():  # Ctrl-C is the sweep's: it closes the workers
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "lugre_jax.sweep.dask_local", str(workers),
+                 json.dumps(sys.path)],
+                env={**os.environ, **worker_environment()}, stdin=subprocess.PIPE,
+            )  # fmt: skip
 
     def start(self, address: str) -> None:
         """Fork the workers, to join the scheduler at `address`."""

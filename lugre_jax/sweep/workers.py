@@ -28,6 +28,7 @@ import time
 from collections.abc import Iterable, Iterator
 from typing import Any
 
+from .. import interrupts
 from ..runtime import worker_environment
 from .executors import IN_FLIGHT, Recovery, Segment, SweepFailed
 from .processes import MAX_RESPAWNS, core_of, die_with_parent, parent_pid, pin_to, zygote_main
@@ -407,8 +408,9 @@ class WorkerPool:
         return index, ours, theirs, cpu
 
     def _start(self, command: list[str], fds: list[int], stdin=subprocess.DEVNULL):
-        return subprocess.Popen(command, env={**os.environ, **worker_environment()},
-                                pass_fds=fds, stdin=stdin)  # fmt: skip
+        with interrupts.children():  # Ctrl-C is the coordinator's: it stops the workers
+            return subprocess.Popen(command, env={**os.environ, **worker_environment()},
+                                    pass_fds=fds, stdin=stdin)  # fmt: skip
 
     def _register(self, index: int, process, ours: socket.socket) -> _Worker:
         connection = multiprocessing.connection.Connection(ours.detach())
