@@ -29,6 +29,8 @@ STARTED = "work started"
 _CLI = f"""
 import functools, importlib, signal, sys
 signal.signal(signal.SIGINT, signal.default_int_handler)
+from lugre_jax import cli, interrupts
+interrupts.install()  # first, as `cli.run` does: before an import starts a thread
 module, name = sys.argv[1].split(":")
 *owner, name = [importlib.import_module(module), *name.split(".")]
 owner = functools.reduce(getattr, owner)  # a module, or a class of it
@@ -38,7 +40,6 @@ def said(*args, **kwargs):
     print({STARTED!r}, flush=True)
     return original(*args, **kwargs)
 setattr(owner, name, said)
-from lugre_jax import cli
 cli.run(sys.argv[2:])
 """
 
@@ -113,7 +114,7 @@ def _copy(source: str, tmp_path: Path, **values) -> Path:
 
 def test_sweep_interrupted_saves_its_parts(tmp_path):
     out = tmp_path / "out"
-    config = _copy("four_params.toml", tmp_path, n=4096, workers=2)
+    config = _copy("four_params.toml", tmp_path, n=4096)  # 2 workers: the default
     code, _, stderr, below = _interrupt("lugre_jax.sweep.executors:Recovery.returned",
                                         "sweep", str(config), "--out", str(out),
                                         "--no-progress", "--no-plots", children=3)  # fmt: skip
