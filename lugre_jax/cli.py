@@ -425,6 +425,9 @@ def cmd_worker(args) -> int:
                "--preload", "lugre_jax.sweep.dask_preload", *tls,
                *(["--host", host] if host else []), *extra]  # fmt: skip
     pin = {PIN_VARIABLE: "0"} if args.no_pin else {}
+    from . import interrupts
+
+    interrupts.before_exec()  # `dask worker` handles its own Ctrl-C
     os.execve(sys.executable, command, {**os.environ, **worker_environment(), **pin})
 
 

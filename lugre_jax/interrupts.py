@@ -54,6 +54,7 @@ _SIGINT = {signal.SIGINT}
 
 class _State:
     installed = False
+    mask: set = set()  # the main thread's signal mask before `install`
     pending = False  # a Ctrl-C not raised yet
     raised_at: float | None = None  # when the last KeyboardInterrupt was raised
 
@@ -67,7 +68,7 @@ def install() -> None:
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         return
     _State.installed = True
-    signal.pthread_sigmask(signal.SIG_BLOCK, _SIGINT)
+    _State.mask = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGINT)
     signal.signal(signal.SIGINT, _handler)
     signal.signal(WAKE, _handler)
     unraisable, excepthook = sys.unraisablehook, sys.excepthook
@@ -135,6 +136,13 @@ def _can_unwind(frame) -> bool:
             return False
         frame = frame.f_back
     return True
+
+
+def before_exec() -> None:
+    """This process is about to become another program (`os.execve`, which keeps the
+    signal mask): give it Ctrl-C as this process had it before `install`."""
+    if _State.installed:
+        signal.pthread_sigmask(signal.SIG_SETMASK, _State.mask)
 
 
 @contextlib.contextmanager

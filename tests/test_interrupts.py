@@ -185,8 +185,11 @@ def busy(phase, info):  # a garbage-collector callback that takes a while
         while time.monotonic() < end:
             pass
         seen["callback"] = "done"
+interrupts.before_exec()  # as `lugre-jax worker` before it becomes `dask worker`
+seen["exec"] = not mask()
+signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
 gc.callbacks.append(busy)
-print(seen["thread"], seen["child"], flush=True)
+print(seen["thread"], seen["child"], seen["exec"], flush=True)
 try:
     gc.collect()
     seen["after"] = "collected"
@@ -204,8 +207,9 @@ def test_interrupt_lands_where_python_can_unwind():
                             env=dict(os.environ, PYTHONPATH=str(ROOT)),
                             start_new_session=True)  # fmt: skip
     # SIGINT blocked in a thread started after `install` and in a child started inside
-    # `children()` (its /proc status), so only the main thread ever takes a Ctrl-C.
-    assert proc.stdout.readline().split() == ["True", "True"]
+    # `children()` (its /proc status), so only the main thread ever takes a Ctrl-C; and
+    # unblocked again for a program this process becomes.
+    assert proc.stdout.readline().split() == ["True", "True", "True"]
     os.killpg(proc.pid, signal.SIGINT)  # during the collector's callback
     stdout, stderr = proc.communicate(timeout=30)
     # Raised once the callback had returned, not inside it ("Exception ignored"), and

@@ -86,22 +86,24 @@ def sample_in_processes(config, chain_groups: list[list[int]]) -> dict[str, Any]
     cache_dir = jax.config.jax_compilation_cache_dir
     start = time.perf_counter()
     context = multiprocessing.get_context("spawn")
-    with interrupts.children(tracker=True):  # Ctrl-C is this process's: it stops them
-        pool = concurrent.futures.ProcessPoolExecutor(len(chain_groups), mp_context=context,
-                                                      initializer=_set_up,
-                                                      initargs=(cache_dir,))  # fmt: skip
-        futures = [pool.submit(_sample_group, config, group) for group in chain_groups]
+    pool = None
     try:
+        with interrupts.children(tracker=True):  # Ctrl-C is this process's: it stops them
+            pool = concurrent.futures.ProcessPoolExecutor(len(chain_groups), mp_context=context,
+                                                          initializer=_set_up,
+                                                          initargs=(cache_dir,))  # fmt: skip
+            futures = [pool.submit(_sample_group, config, group) for group in chain_groups]
         parts = [future.result() for future in futures]
     except concurrent.futures.process.BrokenProcessPool as error:
         raise ChainsFailed(f"a process sampling chains died ({error}); set [design] "
                            f"workers = 0 to sample in this process") from None  # fmt: skip
     except BaseException:  # Ctrl-C: the chains are stopped, not waited for
-        for process in list(pool._processes.values()):
+        for process in list(pool._processes.values()) if pool is not None else ():
             process.terminate()
         raise
     finally:
-        pool.shutdown(cancel_futures=True)
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     joined: dict[str, Any] = {k: np.concatenate([p[k] for p in parts]) for k in _PER_CHAIN}
     joined.update({k: sum(p[k] for p in parts) for k in _SUMMED})
     joined["compile_seconds"] = max(p["compile_seconds"] for p in parts)
