@@ -84,7 +84,7 @@ def command(name: str, configs: Path, out: Path) -> list[str]:
         return [*cli, "classic", "stick-slip", "--out", str(out)]
     if name == "reproduce":
         return [*cli, "reproduce", "--out", str(out)]
-    return [*cli, "bench", "--quick", "--only", "startup", "--out", str(out)]
+    return [*cli, "bench", "--quick", "--out", str(out)]
 
 
 def session_processes(sid: int) -> list[str]:
