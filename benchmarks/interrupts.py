@@ -7,7 +7,8 @@ Each run starts one `lugre-jax` command in a session of its own (as a terminal s
 job), sends SIGINT to its process group at a moment drawn uniformly from `--at` (seeded:
 `--seed`), and checks what a user would see:
 
-- the exit code: 130, or 0 where the command finished first;
+- the exit code: 130, or 0 where the command finished first (within `LATE` of the
+  signal: later, the interrupt was lost);
 - stderr: only the "lugre-jax: interrupted..." line and progress-bar lines (no
   "Exception ignored", no traceback, no "KeyboardInterrupt", no resource_tracker
   warning, no message of a crashing runtime);
@@ -41,6 +42,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 GRACE = 3.0  # s: a child killed by its parent's death (PR_SET_PDEATHSIG) takes a moment
 TIMEOUT = 120.0  # s after the interrupt: a run still going by then hangs
+LATE = 1.0  # s: a run that exits 0 later than this after the interrupt did not stop
 # Smaller copies of the repository's configs: (key, value) set in the copy.
 SMALL = {
     "bayes": ("bayes_paper.toml", {"warmup": 40, "draws": 40}),
@@ -178,6 +180,8 @@ def one_run(name: str, at: float, scratch: Path) -> dict:
     problems = []
     if code not in ((130, 0) if sent else (0,)):
         problems.append(f"exit {code}")
+    elif sent and code == 0 and ended - started > at + LATE:
+        problems.append(f"went on {ended - started - at:.1f} s after the interrupt")
     if sent and code == 130 and not any(ALLOWED[0].search(line) for line in lines):
         problems.append("no 'interrupted' line")
     if extra:
