@@ -38,6 +38,7 @@ from ..model.params import ALL_NAMES, Params, suggest
 from ..model.steady import steady_velocity
 from ..solver.member import run_member
 from ..solver.settings import SolverSettings
+from . import verdicts
 
 KINDS = ("calibrate", "target", "robust", "bayes")
 # Kinds with a module of their own: `load(path, raw) -> config` (whose `kind` names it) and
@@ -189,14 +190,16 @@ def calibrate(config: DesignConfig) -> dict[str, Any]:
     pair = np.concatenate([np.full(len(t), i) for i, t in enumerate(config.measured)])
     measured = jnp.asarray(np.concatenate(config.measured))
 
-    def residuals(u, args):
-        member = base.replace(**_to_params(u, names, config.bounds))
-        out = run_member(member, settings)
+    def residuals_at(values):
+        out = run_member(base.replace(**values), settings)
         model = jnp.stack([out[f"t_gate{i}"] for i in range(len(config.measured))])
         # A gate not reached within t1 (NaN) costs a large finite residual, so the optimiser
         # steps back instead of failing; `where` selects tangents too, so no NaN leaks.
         r = model[pair] - measured
         return jnp.where(jnp.isfinite(r), r, UNREACHED_GATE_RESIDUAL)
+
+    def residuals(u, args):
+        return residuals_at(_to_params(u, names, config.bounds))
 
     solver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10)
 
@@ -227,9 +230,14 @@ def calibrate(config: DesignConfig) -> dict[str, Any]:
         )
     best = int(np.argmin(cost))
     rms = math.sqrt(cost[best] / len(measured)) if np.isfinite(cost[best]) else float("nan")
+    flags = _bound_flags(config, starts[best]["fitted"], jax.jacfwd,
+                         lambda values: jnp.sum(residuals_at(values) ** 2),
+                         "the sum of squared residuals")  # fmt: skip
     return {
         "kind": "calibrate",
         "fitted": starts[best]["fitted"],
+        "at_bounds": flags,
+        "note": verdicts.bounds_note(flags),
         "residuals": [float(r) for r in res[best]],
         "rms_residual": rms,
         "iterations": starts[best]["iterations"],
@@ -247,7 +255,10 @@ def target_design(config: DesignConfig) -> dict[str, Any]:
     low, high = config.bounds[adjust]
 
     def member_for(u):
-        member = base.replace(**_to_params(u, names, config.bounds)) if names else base
+        return member_at(_to_params(u, names, config.bounds))
+
+    def member_at(values):
+        member = base.replace(**values) if values else base
         # The adjusted parameter meets the target plateau exactly (steady state, IFT).
         log_a = jnp.log(jnp.asarray(getattr(base, adjust), dtype=float))
 
@@ -261,10 +272,13 @@ def target_design(config: DesignConfig) -> dict[str, Any]:
         )
         return member.replace(**{adjust: jnp.exp(root.value)}), root.result
 
-    def overshoot(u, args):
-        member, _ = member_for(u)
+    def overshoot_at(values):
+        member, _ = member_at(values)
         out = run_member(member, settings)
         return out["v_peak"] / out["v_plateau"] - 1.0
+
+    def overshoot(u, args):
+        return overshoot_at(_to_params(u, names, config.bounds))
 
     # Starts run one after another through one compiled function: reverse-mode gradients
     # of a vmapped diffrax solve evaluate both branches of its event root find, and the
@@ -303,9 +317,14 @@ def target_design(config: DesignConfig) -> dict[str, Any]:
     }
     fitted[adjust] = float(adjusted[best])
     status = _status(bool(ok[best]), bool(inside[best]), fitted, config.bounds, names)
+    # Reverse mode, as the search's own gradients (the settings' recursive adjoint).
+    flags = _bound_flags(config, {n: fitted[n] for n in names}, jax.grad, overshoot_at,
+                         "the overshoot")  # fmt: skip
     return {
         "kind": "target",
         "fitted": fitted,
+        "at_bounds": flags,
+        "note": verdicts.bounds_note(flags),
         "target_v_plateau": target,
         "v_plateau": float(v_plateau[best]),
         "v_peak": float(v_peak[best]),
@@ -318,6 +337,21 @@ def target_design(config: DesignConfig) -> dict[str, Any]:
             for o, a, k in zip(over, adjusted, ok, strict=True)
         ],
     }
+
+
+def _bound_flags(config: DesignConfig, fitted: dict[str, float], transform, objective,
+                 text: str) -> list[dict]:  # fmt: skip
+    """`verdicts.at_bounds` of the fitted variables, with d objective / d variable at the
+    result (`transform`: `jax.grad` or `jax.jacfwd`, as the settings' adjoint allows),
+    computed only where one ends at a bound: it costs a compile of its own."""
+    names = [n for n in config.fit if n in fitted]
+    flags = verdicts.at_bounds({n: fitted[n] for n in names}, config.bounds)
+    if not flags:
+        return []
+    theta = jnp.asarray([fitted[n] for n in names])
+    slope = jax.jit(transform(lambda x: objective(dict(zip(names, x, strict=True)))))(theta)
+    gradient = dict(zip(names, map(float, jax.device_get(slope)), strict=True))
+    return verdicts.at_bounds({n: fitted[n] for n in names}, config.bounds, gradient, text)
 
 
 def _status(converged: bool, reached: bool, fitted, bounds, names) -> str:

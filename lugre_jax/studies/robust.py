@@ -55,6 +55,7 @@ from ..sweep.executors import IN_FLIGHT
 from ..sweep.session import Rows, SessionSpec
 from ..sweep.uncertainty import json_safe
 from ..uq import summary as uq_summary
+from . import verdicts
 
 _TOP_KEYS = ("design", "params", "correlation", "base", "simulation", "execution")
 _DESIGN_KEYS = ("kind", "members", "seed", "method", "vars", "objective", "constraint",
@@ -565,10 +566,11 @@ def _result(config, problem, best, iterates, message, held_out, solved, seconds)
             "probability": p["probability_missing_as_outside"],
             "interval": p["interval_missing_as_outside"],
             "without_value": int((~np.isfinite(held_out[c.metric])).sum()),
+            "verdict": verdicts.chance(p["probability_missing_as_outside"],
+                                       p["interval_missing_as_outside"], c.probability),
         })  # fmt: skip
     met_in_sample = problem.feasible(best)
-    met_out = all(v["probability"] >= c.probability
-                  for v, c in zip(validation_constraints, config.constraints, strict=True))
+    met_out = all(v["verdict"] != verdicts.NOT_MET for v in validation_constraints)
     if not met_in_sample:
         status = "infeasible"
         note = ("no design within the bounds meets every constraint on the common members: "
@@ -584,13 +586,27 @@ def _result(config, problem, best, iterates, message, held_out, solved, seconds)
         note = (f"P({c.metric} in spec) out of sample is "
                 f"{validation_constraints[worst]['probability']:.3f} < {c.probability:g}: the "
                 f"common members overstate it; try members = {suggested}")  # fmt: skip
+    elif uncertain := [v for v in validation_constraints
+                       if v["verdict"] == verdicts.MET_IN_ESTIMATE]:  # fmt: skip
+        status = "met_in_estimate"
+        note = "; ".join(f"P({v['metric']} in spec) out of sample is {v['probability']:.3f} "
+                         f"[{v['interval'][0]:.3f}, {v['interval'][1]:.3f}] ≥ {v['target']:g}: "
+                         f"{verdicts.MET_IN_ESTIMATE}" for v in uncertain)  # fmt: skip
     else:
-        status, note = "ok", "every constraint is met out of sample"
+        status = "ok"
+        note = ("every constraint is met out of sample, with 95 % confidence"
+                if config.constraints else "no constraint to meet")  # fmt: skip
     grad = best["statistic_gradient"]
+    flags = verdicts.at_bounds(best["design"], {v.name: (v.low, v.high) for v in config.variables},
+                               dict(zip(names, _objective_gradient(config, best), strict=True)),
+                               objective=_objective_text(obj))  # fmt: skip
+    if flags:
+        note += "; " + verdicts.bounds_note(flags)
     return {
         "kind": "robust",
         "status": status,
         "note": note,
+        "at_bounds": flags,
         "design": best["design"],
         "fitted": best["design"],
         "objective": {"sense": obj.sense, "metric": obj.metric, "stat": obj.stat,
@@ -615,39 +631,71 @@ def _result(config, problem, best, iterates, message, held_out, solved, seconds)
     }
 
 
+def _objective_text(obj: Objective) -> str:
+    if obj.sense == "target":
+        return f"the distance of the {obj.stat} of {obj.metric} to {obj.value:g}"
+    return f"the {obj.stat} of {obj.metric}"
+
+
+def _objective_gradient(config: RobustConfig, best: dict) -> np.ndarray:
+    """d(objective)/d(variable) in the variables' units: the statistic's gradient, or, for
+    a target, that of the squared relative distance to it (what SLSQP minimises)."""
+    obj, grad = config.objective, np.asarray(best["statistic_gradient"], dtype=float)
+    if obj.sense == "target":
+        return 2 * (best["statistic"] - obj.value) / obj.value**2 * grad
+    return grad
+
+
 def _elasticity(gradient: float, value: float, statistic: float) -> float | None:
     return float(gradient * value / statistic) if statistic else None
 
 
 def _report(config: RobustConfig, result: dict, start: dict, design: dict, out: Path) -> None:
     from .. import plots
+    from ..model.names import label, unit_for_people
+
+    def quantity(name: str, value) -> str:  # '0.0003 m^3', '3 bar': in the unit people read
+        if value is None:
+            return "–"
+        shown, factor = unit_for_people(name)
+        return f"{value * factor:.5g} {shown}".rstrip(" -")
 
     out.mkdir(parents=True, exist_ok=True)
     obj, val = result["objective"], result["validation"]
     plots.design_convergence(result["iterations"], [c.probability for c in config.constraints],
                              out / "convergence.png",
-                             objective=f"{obj['stat']} of {obj['metric']}")  # fmt: skip
+                             objective=f"{obj['stat']} of {label(obj['metric'])}",
+                             factor=unit_for_people(obj["metric"])[1])  # fmt: skip
     lines = [f"# Robust design: {config.path}", "",
-             f"Status: **{result['status']}**: {result['note']}.", "",
-             "| design variable | start | design | bounds |", "|---|---|---|---|"]  # fmt: skip
+             f"Status: **{result['status']}**: {result['note']}.", ""]  # fmt: skip
+    lines += [f"- **{flag['text']}**" for flag in result.get("at_bounds", ())]
+    lines += ([""] if result.get("at_bounds") else []) + [
+        "| design variable | unit | start | design | bounds |", "|---|---|---|---|---|"]
     for v in config.variables:
-        lines.append(f"| {v.name} | {v.start:.5g} | {result['design'][v.name]:.5g} | "
-                     f"[{v.low:.4g}, {v.high:.4g}] |")  # fmt: skip
+        shown, factor = unit_for_people(v.name)
+        lines.append(f"| {v.name} | {shown} | {v.start * factor:.5g} | "
+                     f"{result['design'][v.name] * factor:.5g} | "
+                     f"[{v.low * factor:.4g}, {v.high * factor:.4g}] |")  # fmt: skip
     lo, hi = val["objective"]["interval"]
-    lines += ["", f"Objective: {obj['sense']} the {obj['stat']} of {obj['metric']}"
-              + (f" (target {obj['target']:g})" if obj["target"] is not None else "")
-              + f": {obj['value']:.5g} on the {config.members} common members; "
-              f"{val['objective']['value']:.5g} [{lo:.5g}, {hi:.5g}] on {val['members']} new "
-              "members (95 % interval).", "",
-              "| constraint | target | in sample | out of sample (95 % interval) |",
-              "|---|---|---|---|"]  # fmt: skip
+    lines += ["", f"Objective: {obj['sense']} the {obj['stat']} of {label(obj['metric'])}"
+              + (f" (target {quantity(obj['metric'], obj['target'])})"
+                 if obj["target"] is not None else "")
+              + f": {quantity(obj['metric'], obj['value'])} on the {config.members} common "
+              f"members; {quantity(obj['metric'], val['objective']['value'])} "
+              f"[{quantity(obj['metric'], lo)}, {quantity(obj['metric'], hi)}] on "
+              f"{val['members']} new members (95 % interval).", "",
+              "| constraint | target | in sample | out of sample (95 % interval) | verdict |",
+              "|---|---|---|---|---|"]  # fmt: skip
     for c, v in zip(result["constraints"], val["constraints"], strict=True):
-        band = " and ".join(f"{s} {b:g}" for s, b in (("≥", c["low"]), ("≤", c["high"]))
+        band = " and ".join(f"{s} {quantity(c['metric'], b)}"
+                            for s, b in (("≥", c["low"]), ("≤", c["high"]))
                             if b is not None)  # fmt: skip
         lo, hi = v["interval"]
         lines.append(f"| P({c['metric']} {band}) | {c['target']:g} | {c['probability']:.4f} | "
-                     f"{v['probability']:.4f} [{lo:.4f}, {hi:.4f}] |")  # fmt: skip
-    lines += ["", "![convergence](convergence.png)", ""]
+                     f"{v['probability']:.4f} [{lo:.4f}, {hi:.4f}] | {v['verdict']} |")  # fmt: skip
+    lines += ["", "Probabilities are fractions of the members [-]; a constraint is met with "
+              "confidence where its whole interval clears the target.", "",
+              "![convergence](convergence.png)", ""]  # fmt: skip
     shown = dict.fromkeys([obj["metric"], *(c.metric for c in config.constraints)])
     for metric in shown:
         limits = [(c.low, c.high) for c in config.constraints if c.metric == metric]
@@ -658,10 +706,11 @@ def _report(config: RobustConfig, result: dict, start: dict, design: dict, out: 
         lines += [f"![{metric}]({png.name})", ""]
     lines += ["Sensitivity of the objective's statistic to each design variable at the design "
               "(exact, through the solver):", "", "| variable | d statistic / d variable | "
-              "elasticity |", "|---|---|---|"]  # fmt: skip
+              "unit | elasticity [-] |", "|---|---|---|---|"]  # fmt: skip
     for name, s in result["sensitivities"].items():
         e = "–" if s["elasticity"] is None else f"{s['elasticity']:.4g}"
-        lines.append(f"| {name} | {s['d_statistic']:.4g} | {e} |")
+        per, factor = unit_for_people(derivative_name(obj["metric"], name))
+        lines.append(f"| {name} | {s['d_statistic'] * factor:.4g} | {per} | {e} |")
     lines += ["", f"{result['members_solved']} members solved in {result['evaluations']} "
               f"evaluations, {result['wall_seconds']:.1f} s."]  # fmt: skip
     (out / "report.md").write_text("\n".join(lines) + "\n")
