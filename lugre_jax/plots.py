@@ -25,6 +25,22 @@ def _save(fig, path: str | Path, *, tight: bool = True, fast: bool = False) -> P
     return path
 
 
+def member_title(member: int | str | None, values: Mapping[str, float],
+                 status: str | None = None) -> str:  # fmt: skip
+    """A member's figure title: 'member 893 (ok): m = 80 kg, E = 3000 bar', its parameters
+    (those that differ from the others', in the unit people read) and its status."""
+    from .model.names import unit_for_people
+
+    head = member if isinstance(member, str) else ("member" if member is None
+                                                   else f"member {member}")  # fmt: skip
+    head += f" ({status})" if status else ""
+    shown = []
+    for name, value in values.items():
+        unit, factor = unit_for_people(name)
+        shown.append(f"{name} = {float(value) * factor:.4g} {unit}".rstrip(" -"))
+    return f"{head}: {', '.join(shown)}" if shown else head
+
+
 def trajectory(traj: Mapping[str, np.ndarray], path: str | Path, title: str = "") -> Path:
     """Velocity, acceleration, pressure and friction force against time."""
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
@@ -271,8 +287,9 @@ def spec_histogram(values, low, high, path: str | Path, *, metric: str,
     return _save(fig, path)
 
 
-def convergence(conv: dict, path: str | Path) -> Path:
-    """Each estimate and its 95 % interval against the number of members."""
+def convergence(conv: dict, path: str | Path, *, extended_from=()) -> Path:
+    """Each estimate and its 95 % interval against the number of members; a dotted line
+    where `--extend` added members to a sweep of `extended_from` members."""
     members = np.asarray(conv["members"], dtype=float)
     panels = [(f"{m} {stat}", series) for m, stats in conv["metrics"].items()
               for stat, series in stats.items()]  # fmt: skip
@@ -294,39 +311,54 @@ def convergence(conv: dict, path: str | Path) -> Path:
         ax.fill_between(members, lo, hi, color="tab:blue", alpha=0.25, lw=0)
         ax.plot(members, value, "o-", color="tab:blue", ms=3)
         ax.set_xscale("log", base=2)
+        for k, size in enumerate(extended_from):
+            ax.axvline(size, color="tab:red", ls=":", lw=1.2,
+                       label="extended (--extend) from here" if k == 0 else None)  # fmt: skip
         ax.set_title(name, fontsize=9)
         ax.grid(alpha=0.3)
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
     for ax in axes[-1]:
         ax.set_xlabel("members")
-    return _finish(fig, axes, "estimates and their 95 % intervals as members are added",
-                   Path(path))  # fmt: skip
+    if len(extended_from):
+        axes.ravel()[0].legend(fontsize=7)
+    title = "estimates and their 95 % intervals as members are added"
+    if len(extended_from):
+        title += f" (dotted: extended from {', '.join(f'{k:,}' for k in extended_from)})"
+    return _finish(fig, axes, title, Path(path))
 
 
-def design_convergence(iterates, targets, path: str | Path, *, objective: str) -> Path:
-    """A design study's objective and each constraint's probability at every iterate."""
+def design_convergence(iterates, targets, path: str | Path, *, objective: str,
+                       factor: float = 1.0) -> Path:  # fmt: skip
+    """A design study's objective (`objective`: its label with its unit; the values SI,
+    times `factor`) and each constraint's probability at every iterate."""
     fig, axes = _panels(1, 2, (10, 3.6))
     steps = np.arange(len(iterates))
-    axes[0, 0].plot(steps, [it["objective"] for it in iterates], "o-", ms=3)
+    axes[0, 0].plot(steps, [it["objective"] * factor for it in iterates], "o-", ms=3)
     axes[0, 0].set_title(objective, fontsize=10)
+    axes[0, 0].set_ylabel(objective, fontsize=8)
     for j, target in enumerate(targets):
         line = axes[0, 1].plot(steps, [it["constraints"][j]["probability"] for it in iterates],
                                "o-", ms=3, label=iterates[0]["constraints"][j]["metric"])[0]
         axes[0, 1].axhline(target, color=line.get_color(), ls="--", lw=1)
     axes[0, 1].set_title("P(constraint met) on the common members (dashed: target)",
                          fontsize=10)  # fmt: skip
+    axes[0, 1].set_ylabel("probability [-]", fontsize=8)
     if targets:
         axes[0, 1].legend(fontsize=8)
     for ax in axes[0]:
-        ax.set_xlabel("iteration")
+        ax.set_xlabel("iteration [-]")
     return _finish(fig, axes, "design study: convergence", Path(path))
 
 
 def before_after(start, design, path: str | Path, *, metric: str, low=None, high=None) -> Path:
-    """The distribution of `metric` at the start and at the design, spec limits drawn."""
+    """The distribution of `metric` at the start and at the design, spec limits drawn, in
+    the unit people read (the values and limits SI)."""
+    from .model.names import label, unit_for_people
+
+    _, factor = unit_for_people(metric)
     start, design = (np.asarray(a, dtype=float) for a in (start, design))
-    start, design = start[np.isfinite(start)], design[np.isfinite(design)]
+    start, design = start[np.isfinite(start)] * factor, design[np.isfinite(design)] * factor
     fig, ax = plt.subplots(figsize=(7, 3.8))
     both = np.concatenate([start, design])
     bins = np.linspace(both.min(), both.max(), 60) if both.size else 10
@@ -334,9 +366,10 @@ def before_after(start, design, path: str | Path, *, metric: str, low=None, high
     ax.hist(design, bins=bins, density=True, alpha=0.5, label=f"design ({len(design)} members)")
     for bound in (low, high):
         if bound is not None:
-            ax.axvline(bound, color="tab:red", ls="--", lw=1.5)
-    ax.set_xlabel(metric)
-    ax.set_ylabel("density")
+            ax.axvline(bound * factor, color="tab:red", ls="--", lw=1.5)
+    ax.set_xlabel(label(metric))
+    shown = unit_for_people(metric)[0]
+    ax.set_ylabel("density [-]" if shown in ("-", "") else f"density [1/({shown})]")
     ax.set_title(f"{metric}: start and design" + (" (dashed: spec)" if low or high else ""))
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
