@@ -24,7 +24,7 @@ EXIT_FAILED = 1
 # reports its own status) and traces can be exported for the next process (`compiled.py`);
 # equinox reads EQX_ON_ERROR once, at import, so it is set before anything imports it.
 _SOLVER_ENVIRONMENT = {"simulate", "steady", "sweep", "bench", "design", "reproduce",
-                       "compare", "classic"}  # fmt: skip
+                       "compare", "classic", "report"}  # fmt: skip
 
 
 def _params_from_sets(assignments: Sequence[str]):
@@ -36,6 +36,7 @@ def _params_from_sets(assignments: Sequence[str]):
 
 def cmd_simulate(args) -> int:
     from .model.friction import passivity_warning
+    from .model.params import parse_assignment
     from .solver.member import simulate
 
     params = _params_from_sets(args.set)
@@ -50,7 +51,9 @@ def cmd_simulate(args) -> int:
     if args.plot:
         from . import plots
 
-        plots.trajectory(result.trajectory, args.plot, title="lugre-jax simulate")
+        given = {name: getattr(params, name) for name, _ in map(parse_assignment, args.set)}
+        plots.trajectory(result.trajectory, args.plot, title=plots.member_title(
+            "lugre-jax simulate", given, result.metrics["status"]))  # fmt: skip
         wrote.append(args.plot)
     for path in wrote:  # on stderr under --json, whose stdout is the one JSON object
         print(f"wrote {path}", file=sys.stderr if args.json else sys.stdout)
@@ -191,7 +194,9 @@ def cmd_design(args) -> int:
     count = len(iterations) if isinstance(iterations, list) else iterations
     print(f"{result['kind']}: {fitted}; status {result['status']}, "
           f"{count} iterations; wrote {args.out}/design.json")  # fmt: skip
-    if result.get("status") not in ("ok", None) and result.get("note"):
+    # A variable at a bound is worth a note even where the study is "ok".
+    unsettled = result.get("status") not in ("ok", None) or result.get("at_bounds")
+    if unsettled and result.get("note"):
         print(f"lugre-jax: note: {result['note']}", file=sys.stderr)
     return 0
 
@@ -659,7 +664,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .cache import bound_bytes
 
             bound_bytes()
-        if args.command not in ("sweep", "report", "worker", "cache", "export",
+        if args.command not in ("sweep", "worker", "cache", "export",
                                 "compare-sweeps"):  # fmt: skip
             from .runtime import configure
 
