@@ -1,10 +1,16 @@
 """`lugre-jax report DIR`: tables and charts of a finished sweep, into DIR/report/.
 
 `write_report` opens the sweep once (`_Sweep`) and joins the sections, one function each,
-every one returning its Markdown lines and writing its own files beside: the header,
-where the members ended, the metrics asked for, the uncertainty summary (specs, which
-input matters, convergence), the sensitivities, the Sobol indices. A new section is one
-more function in that list.
+every one returning its Markdown lines and writing its own files beside: the header, the
+inputs as given, where the members ended, the metrics asked for, the uncertainty summary
+(specs, which input matters, convergence), the sensitivities, the Sobol indices. A new
+section is one more function in that list.
+
+Reproducible: the same sweep gives byte-identical CSVs. Every random choice is seeded
+from the config and every reduction runs in member order; the CSVs carry `CSV_DIGITS`
+significant digits (`write_csv`), since the last bits of a solve's derivatives and of
+NumPy's sums depend on the CPU's instruction set (XLA compiles for the host, NumPy picks
+its SIMD loops by CPU), and vanishing values (|x| < `ZERO`) are written as 0.
 
 Every statistic is over the members with a value of its metric, whatever their status;
 the members without one are counted by status. Values are shown in the units people read
@@ -15,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +35,7 @@ from ..uq import summary as uq_summary
 from . import fan_charts
 
 ZERO = 1e-12  # |x| below this is shown as 0: elasticities that vanish come out as ±1e-16
+CSV_DIGITS = 7  # significant digits in the report's CSVs: the statistics carry no more
 STATS_SHOWN = ("mean", "sd", "p05", "p50", "p95")
 # What to change for the members of each status but `ok` (docs/model.md#status-values).
 FIXES = {
@@ -67,6 +75,16 @@ def number(value) -> str:
     if isinstance(value, int | np.integer):
         return f"{int(value):,}"
     return "0" if abs(value) < ZERO else f"{float(value):.4g}"
+
+
+def write_csv(frame: pd.DataFrame, path: Path) -> None:
+    """A report table as CSV: floats to `CSV_DIGITS` significant digits, |x| < `ZERO` as 0."""
+    frame = frame.copy()
+    for column in frame.columns:
+        if pd.api.types.is_float_dtype(frame[column]):
+            values = frame[column].to_numpy(dtype=float)
+            frame[column] = np.where(np.abs(values) < ZERO, 0.0, values)
+    frame.to_csv(path, index=False, float_format=f"%.{CSV_DIGITS}g")
 
 
 def markdown_table(frame: pd.DataFrame) -> str:
@@ -147,6 +165,60 @@ def _span(values, name: str) -> str:
     return f"{number(values.min() * factor)}–{number(values.max() * factor)} {shown}".rstrip()
 
 
+# Keys of a [params] table that are values of the parameter (shown in its unit); the
+# others (sigma, count, scale) are numbers of their own.
+_IN_PARAMETER_UNITS = ("low", "high", "mean", "sd", "median", "mode")
+
+
+def _distribution_text(name: str, entry: dict) -> str:
+    """'normal: mean 80 kg, sd 8 kg', 'uniform in log: low 300 bar, high 1e+04 bar': a
+    [params] entry of run.json's config as given."""
+    if entry.get("values") is not None:
+        return "grid values " + ", ".join(_quantity(name, v) for v in entry["values"])
+    dist = entry.get("dist") or ("uniform in log" if entry.get("scale") == "log" else "uniform")
+    keys = [f"{k} {_quantity(name, entry[k])}" for k in _IN_PARAMETER_UNITS
+            if entry.get(k) is not None]  # fmt: skip
+    keys += [f"{k} {number(entry[k])}" for k in ("sigma", "count") if entry.get(k) is not None]
+    if entry.get("dist") and entry.get("scale") == "log":
+        keys.append("scale log")
+    return f"{dist}: {', '.join(keys)}"
+
+
+def _inputs_section(sweep: _Sweep, out: Path) -> list[str]:
+    """The inputs as the config gave them: how the members were drawn, each varied
+    parameter's distribution, the correlations, the specs, the shared values changed."""
+    config = sweep.run["config"]
+    draw = config["sweep"]
+    n = f"{draw['n']:,} members" if draw.get("n") else "one member per row of its file"
+    lines = ["## Inputs as given", "",
+             f"Drawn by `{draw['method']}` (seed {draw['seed']}), {n}"
+             + (f", of which {', '.join(f'{k:,}' for k in config['extensions'])} added by "
+                "`--extend`" if config.get("extensions") else "") + "; t1 = "
+             f"{number(config['simulation']['t1'])} s.", ""]  # fmt: skip
+    params = config.get("params") or {}
+    if params:
+        frame = pd.DataFrame({"param": list(params),
+                              "unit": [unit_for_people(p)[0] for p in params],
+                              "distribution": [_distribution_text(p, e)
+                                               for p, e in params.items()]})  # fmt: skip
+        write_csv(frame, out / "inputs.csv")
+        lines += [markdown_table(frame), ""]
+    if config.get("correlation"):
+        pairs = pd.DataFrame(config["correlation"], columns=["param", "with", "Spearman ρ"])
+        lines += ["Correlations (Spearman's ρ, through a Gaussian copula):", "",
+                  markdown_table(pairs), ""]  # fmt: skip
+    for metric, limit in (config.get("spec") or {}).items():
+        bounds = " and ".join(f"{sign} {_quantity(metric, limit[key])}"
+                              for sign, key in (("≥", "low"), ("≤", "high"))
+                              if limit.get(key) is not None)  # fmt: skip
+        lines += [f"Spec: {metric} {bounds}.", ""]
+    if config.get("base"):
+        lines += ["Shared values changed from Table 1: "
+                  + ", ".join(f"{k} = {_quantity(k, v)}" for k, v in config["base"].items())
+                  + ".", ""]  # fmt: skip
+    return lines
+
+
 def _ended_section(sweep: _Sweep, out: Path) -> list[str]:
     """The members per status, where in parameter space each status but `ok` lies (the
     range of each varied parameter among its members, against the whole sweep's), and
@@ -167,7 +239,7 @@ def _ended_section(sweep: _Sweep, out: Path) -> list[str]:
         rows.append({"status": str(name), "members": int(count),
                      "where": region if name != "ok" else "–", "likely fix": note})  # fmt: skip
     frame = pd.DataFrame(rows)
-    frame.to_csv(out / "status.csv", index=False)
+    write_csv(frame, out / "status.csv")
     return [*lines, markdown_table(frame), ""]
 
 
@@ -189,11 +261,10 @@ def _metrics_section(sweep: _Sweep, out: Path) -> list[str]:
     """A table of the metrics asked for (with counts), a figure of each against the
     varied parameters, and statistics.csv with every summarized column."""
     frame = pd.DataFrame([_statistics_row(sweep, m) for m in sweep.metrics])
-    frame.to_csv(out / "metrics_summary.csv", index=False)
+    write_csv(frame, out / "metrics_summary.csv")
     summary = sweep.run.get("summary") or {}
     everything = [_statistics_row(sweep, c) for c, e in summary.items() if e["members"] > 0]
-    pd.DataFrame(everything or frame.to_dict("records")).to_csv(out / "statistics.csv",
-                                                                 index=False)  # fmt: skip
+    write_csv(pd.DataFrame(everything or frame.to_dict("records")), out / "statistics.csv")
     asked = "in [sensitivity] metrics" if sweep.sensitivity else "every metric"
     lines = ["## Metrics", "",
              f"The metrics asked for ({asked}), over every member with a value. Intervals "
@@ -228,7 +299,7 @@ def _uncertainty_sections(sweep: _Sweep, out: Path) -> list[str]:
                   ""]  # fmt: skip
     for metric, rows in run.get("importance", {}).items():
         frame = pd.DataFrame(rows)
-        frame.to_csv(out / f"importance_{metric}.csv", index=False)
+        write_csv(frame, out / f"importance_{metric}.csv")
         shown, factor = unit_for_people(metric)
         if "swing_1sd" in frame:
             frame[f"swing_1sd [{shown}]"] = frame.pop("swing_1sd") * factor
@@ -243,10 +314,22 @@ def _uncertainty_sections(sweep: _Sweep, out: Path) -> list[str]:
                   markdown_table(frame), ""]  # fmt: skip
     conv = run.get("convergence")
     if conv and len(conv["members"]) > 1:
-        png = plots.convergence(conv, out / "convergence.png")
+        png = plots.convergence(conv, out / "convergence.png", extended_from=_grown_from(sweep))
         lines += ["## Convergence with the number of members", "", f"![convergence]({png.name})",
                   ""]  # fmt: skip
     return lines
+
+
+def _grown_from(sweep: _Sweep) -> list[int]:
+    """The member counts the sweep had before each `--extend`: run.json's, or its
+    manifest's (a sweep finished before run.json kept them)."""
+    kept = (sweep.run.get("convergence") or {}).get("grown_from")
+    if kept is None:
+        from ..sweep.extend import stages
+        from ..sweep.store import SweepStore
+
+        kept = stages(SweepStore(sweep.root))
+    return [int(k) for k in kept]
 
 
 def _finite(values) -> np.ndarray:
@@ -254,12 +337,17 @@ def _finite(values) -> np.ndarray:
     return values[np.isfinite(values)]
 
 
-def _elasticity_rows(table: pd.DataFrame, metric: str, names) -> pd.DataFrame:
+def _elasticity_rows(table: pd.DataFrame, metric: str, names, floor: float = 0.0) -> pd.DataFrame:
+    """Each parameter's elasticities over the members; one below `floor` in magnitude (the
+    solver's rtol: a change the solve does not resolve) counts as 0."""
     rows = []
     for name in names:
         e = _finite(table[elasticity_name(metric, name)])
+        e = np.where(np.abs(e) < floor, 0.0, e)
+        # fsum: a sum that does not depend on the order or the CPU's SIMD loops.
         stats = ({"median": np.median(e), "p10": np.percentile(e, 10),
-                  "p90": np.percentile(e, 90), "mean_abs": np.mean(np.abs(e))} if len(e)
+                  "p90": np.percentile(e, 90), "mean_abs": math.fsum(np.abs(e)) / len(e)}
+                 if len(e)
                  else dict.fromkeys(("median", "p10", "p90", "mean_abs"), np.nan))  # fmt: skip
         rows.append({"param": name, "members": len(e), **stats})
     frame = pd.DataFrame(rows, columns=["param", "members", "median", "p10", "p90", "mean_abs"])
@@ -267,10 +355,11 @@ def _elasticity_rows(table: pd.DataFrame, metric: str, names) -> pd.DataFrame:
 
 
 def swing_rows(table: pd.DataFrame, metric: str, names) -> tuple[pd.DataFrame, float]:
-    """The real tornado of `metric` (SI): for each parameter of `names`, the metric's value
-    as the parameter goes from its 10th to its 90th percentile over the members, the others
-    at their medians, to first order from the autodiff derivatives: y50 + ∂y/∂θ·(θq − θ50),
-    with ∂y/∂θ the members' median derivative. Returns (rows, y50), widest swing first."""
+    """The linear estimate of the tornado of `metric` (SI): for each parameter of `names`,
+    the metric's value as the parameter goes from its 10th to its 90th percentile over the
+    members, the others at their medians, to first order from the autodiff derivatives:
+    y50 + ∂y/∂θ·(θq − θ50), with ∂y/∂θ the members' median derivative. Returns (rows,
+    y50), widest swing first."""
     y50 = float(np.median(_finite(table[metric]))) if len(_finite(table[metric])) else np.nan
     rows = []
     for name in names:
@@ -287,15 +376,84 @@ def swing_rows(table: pd.DataFrame, metric: str, names) -> tuple[pd.DataFrame, f
     return frame.loc[order].reset_index(drop=True), y50
 
 
-def _tornado_lines(sweep: _Sweep, metric: str, names, out: Path) -> list[str]:
-    rows, y50 = swing_rows(sweep.table, metric, names)
-    if rows.empty or not np.isfinite(y50):
+def tornado_members(table: pd.DataFrame, names) -> dict[str, np.ndarray]:
+    """The members a tornado re-solves: first every parameter of `names` at its median over
+    the members, then, for each in turn, at its 10th and at its 90th percentile with the
+    others at their medians (1 + 2 × len(names) members)."""
+    quantiles = {name: np.percentile(_finite(table[name]), [10, 50, 90]) for name in names}
+    columns = {name: np.full(1 + 2 * len(names), q[1]) for name, q in quantiles.items()}
+    for i, name in enumerate(names):
+        columns[name][1 + 2 * i : 3 + 2 * i] = quantiles[name][[0, 2]]
+    return columns
+
+
+def solve_members(sweep: _Sweep, members: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The metrics of `members` (the other parameters at the sweep's values), solved with
+    the sweep's settings as one batch: one vmapped compile, whatever their number."""
+    from ..model.params import Params
+    from ..solver.batch import run_batch, stack
+    from ..solver.columns import add_derived
+    from ..solver.settings import SolverSettings
+
+    settings = SolverSettings(**sweep.run["config"]["simulation"])
+    metrics = run_batch(stack(members, Params.from_mapping(sweep.base)), settings)
+    return add_derived({k: np.asarray(v) for k, v in metrics.items()}, ())
+
+
+def solved_swing_rows(sweep: _Sweep, metric: str, names, solved: dict[str, np.ndarray],
+                      solved_names) -> tuple[pd.DataFrame, float]:  # fmt: skip
+    """The tornado of `metric` (SI) from the members of `tornado_members(table,
+    solved_names)` re-solved (`solved`): for each parameter of `names` (some of
+    `solved_names`), the metric at its p10 ("low") and its p90
+    ("high"), the others at their medians, beside the linear estimate (`swing_rows`:
+    "low_linear", "high_linear", "swing_linear"). Returns (rows, the metric at the
+    medians), widest swing first."""
+    linear, _ = swing_rows(sweep.table, metric, names)
+    linear = linear.set_index("param")
+    values = np.asarray(solved[metric], dtype=float)
+    rows = []
+    for name in names:
+        if name not in linear.index:
+            continue
+        i = list(solved_names).index(name)
+        low, high = values[1 + 2 * i], values[2 + 2 * i]
+        rows.append({"param": name, "p10": linear.loc[name, "p10"],
+                     "p90": linear.loc[name, "p90"], "low": low, "high": high,
+                     "swing": high - low, "low_linear": linear.loc[name, "low"],
+                     "high_linear": linear.loc[name, "high"],
+                     "swing_linear": linear.loc[name, "swing"]})  # fmt: skip
+    frame = pd.DataFrame(rows, columns=["param", "p10", "p90", "low", "high", "swing",
+                                        "low_linear", "high_linear", "swing_linear"])  # fmt: skip
+    # Widest first; a member without the metric (the end of the stroke) ranks by its estimate.
+    width = frame["swing"].where(np.isfinite(frame["swing"]), frame["swing_linear"]).abs()
+    order = width.sort_values(ascending=False, kind="stable").index
+    return frame.loc[order].reset_index(drop=True), float(values[0])
+
+
+# The linear estimate is shown beside a re-solved value that differs from it by more than
+# this fraction of the widest swing.
+LINEAR_SHOWN = 0.01
+
+
+def _linear_text(row, factor: float, widest: float) -> str:
+    ends = ((row["low"], row["low_linear"]), (row["high"], row["high_linear"]))
+    if all(np.isfinite(a) and abs(a - b) <= LINEAR_SHOWN * widest for a, b in ends):
+        return "same"
+    return f"{number(row['low_linear'] * factor)} → {number(row['high_linear'] * factor)}"
+
+
+def _tornado_lines(sweep: _Sweep, metric: str, names, out: Path, solved,
+                   solved_names) -> list[str]:  # fmt: skip
+    rows, centre = solved_swing_rows(sweep, metric, names, solved, solved_names)
+    if rows.empty or not np.isfinite(rows[["low", "high"]].to_numpy(float)).any():
         return [f"No member has {metric} and its derivatives: no tornado.", ""]
-    rows.to_csv(out / f"swing_{metric}.csv", index=False)
+    write_csv(rows, out / f"swing_{metric}.csv")
     shown, factor = unit_for_people(metric)
+    y50 = centre if np.isfinite(centre) else float(np.median(_finite(sweep.table[metric])))
     png = plots.tornado(rows, out / f"tornado_{metric}.png", metric=metric, centre=y50,
-                        title=f"{metric} as each parameter goes from its p10 to its p90, the "
-                        "others at their medians")  # fmt: skip
+                        title=f"{metric} re-solved with each parameter at its p10 and its p90, "
+                        "the others at their medians")  # fmt: skip
+    widest = float(np.nanmax(np.abs(rows["swing"].to_numpy(float)))) or 1.0
     frame = pd.DataFrame({
         "param": rows["param"],
         "p10 → p90": [f"{number(a * unit_for_people(p)[1])} → {_quantity(p, b)}"
@@ -303,13 +461,17 @@ def _tornado_lines(sweep: _Sweep, metric: str, names, out: Path) -> list[str]:
         f"{metric} at p10 [{shown}]": rows["low"] * factor,
         f"at p90 [{shown}]": rows["high"] * factor,
         f"swing [{shown}]": rows["swing"] * factor,
+        f"linear estimate [{shown}]": [_linear_text(row, factor, widest)
+                                       for _, row in rows.iterrows()],
     })  # fmt: skip
     return [f"![tornado]({png.name})", "",
-            f"The swing of {metric} (median {number(y50 * factor)} {shown}) as each varied "
-            "parameter goes from its 10th to its 90th percentile over the members, the others "
-            "at their medians: to first order, from the members' median autodiff derivative "
-            "∂y/∂θ times the parameter's p10-p90 range (not from the table).", "",
-            markdown_table(frame), ""]  # fmt: skip
+            f"The swing of {metric} ({number(y50 * factor)} {shown} with every parameter at "
+            "its median) as each varied parameter goes from its 10th to its 90th percentile "
+            "over the members, the others at their medians: each end solved again "
+            f"({2 * len(solved_names) + 1} members, one batch). Beside it, where it differs "
+            f"by more than {LINEAR_SHOWN:.0%} of the widest swing, the linear estimate from the "
+            "members' median autodiff derivative ∂y/∂θ times the parameter's p10-p90 range.",
+            "", markdown_table(frame), ""]  # fmt: skip
 
 
 def _sensitivity_sections(sweep: _Sweep, out: Path) -> list[str]:
@@ -319,22 +481,27 @@ def _sensitivity_sections(sweep: _Sweep, out: Path) -> list[str]:
     if not sens:
         return []
     lines = []
+    floor = float(sweep.run["config"]["simulation"]["rtol"])
+    tornado = [p for p in sweep.varied if p in sens["wrt"]]
+    solved = solve_members(sweep, tornado_members(sweep.table, tornado)) if tornado else {}
     for metric in sens["metrics"]:
         wrt = [p for p in sens["wrt"] if elasticity_name(metric, p) in sweep.table]
         varied = [p for p in wrt if p in sweep.varied]
         fixed = [p for p in wrt if p not in sweep.varied]
         lines += [f"## Elasticities of {metric}", ""]
         if varied:
-            lines += _tornado_lines(sweep, metric, varied, out)
-            summary = _elasticity_rows(sweep.table, metric, varied)
-            summary.to_csv(out / f"elasticities_{metric}.csv", index=False)
+            lines += _tornado_lines(sweep, metric, varied, out, solved, tornado)
+            summary = _elasticity_rows(sweep.table, metric, varied, floor)
+            write_csv(summary, out / f"elasticities_{metric}.csv")
             lines += ["Elasticity (θ/y)·∂y/∂θ [-] to each varied parameter over the members "
-                      "with a value (median, 10-90 %):", "", markdown_table(summary),
+                      "with a value (median, 10-90 %; below the solver's rtol "
+                      f"{floor:g}, what the solve does not resolve: 0):", "",
+                      markdown_table(summary),
                       ""]  # fmt: skip
         if fixed:
-            summary = _elasticity_rows(sweep.table, metric, fixed)
+            summary = _elasticity_rows(sweep.table, metric, fixed, floor)
             summary.insert(1, "value", [_quantity(p, sweep.base[p]) for p in summary["param"]])
-            summary.to_csv(out / f"elasticities_fixed_{metric}.csv", index=False)
+            write_csv(summary, out / f"elasticities_fixed_{metric}.csv")
             lines += [f"Differentiated only, not varied (each at its one value): the "
                       f"elasticity of {metric} there.", "", markdown_table(summary),
                       ""]  # fmt: skip
@@ -358,7 +525,7 @@ def _sobol_sections(sweep: _Sweep, out: Path) -> list[str]:
         frame = frame.rename_axis("param").reset_index()
         bounds = dict(zip(dgsm["params"], dgsm["ST_upper_bound"], strict=True))
         frame["DGSM_ST_bound"] = [bounds.get(p, np.nan) for p in frame["param"]]
-        frame.to_csv(out / f"sobol_{metric}.csv", index=False)
+        write_csv(frame, out / f"sobol_{metric}.csv")
         png = plots.sobol_bars(frame, out / f"sobol_{metric}.png",
                                title=f"Sobol indices of {metric} (95 % intervals)")  # fmt: skip
         dropped = entry.get("dropped_blocks", 0)
@@ -375,8 +542,8 @@ def _trajectory_sections(sweep: _Sweep, out: Path) -> list[str]:
     return fan_charts.report_section(sweep.root, out)  # none without saved trajectories
 
 
-SECTIONS = (_ended_section, _metrics_section, _uncertainty_sections, _sensitivity_sections,
-            _sobol_sections, _trajectory_sections)  # fmt: skip
+SECTIONS = (_inputs_section, _ended_section, _metrics_section, _uncertainty_sections,
+            _sensitivity_sections, _sobol_sections, _trajectory_sections)  # fmt: skip
 
 
 def write_report(sweep_dir: str | Path) -> Path:

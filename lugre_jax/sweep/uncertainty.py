@@ -61,6 +61,8 @@ def summarize(table, config: SweepConfig, stages: tuple[int, ...] = ()) -> dict[
     specs = {limit.metric: (limit.low, limit.high) for limit in config.spec}
     out["convergence"] = uq_summary.convergence(table, tracked_metrics(config), specs, sizes,
                                                 seed=config.seed)  # fmt: skip
+    # The member counts before each --extend: the report's convergence figure marks them.
+    out["convergence"]["grown_from"] = [int(k) for k in stages]
     return json_safe(out)
 
 

@@ -133,8 +133,11 @@ def describe(columns: Mapping[str, np.ndarray], status: np.ndarray | None = None
             out[name] = {**entry, **{s: {"value": math.nan, "interval": [math.nan, math.nan]}
                                      for s in STATS}}  # fmt: skip
             continue
-        entry["mean"] = {"value": float(np.mean(x)), "interval": mean_iv[:, j].tolist()}
-        entry["sd"] = {"value": float(np.std(x, ddof=1)), "interval": sd_iv[:, j].tolist()}
+        # fsum over the sorted values: the same digits whatever the CPU's SIMD loops.
+        mean = math.fsum(x) / n
+        sd = math.sqrt(math.fsum((x - mean) ** 2) / (n - 1))
+        entry["mean"] = {"value": mean, "interval": mean_iv[:, j].tolist()}
+        entry["sd"] = {"value": sd, "interval": sd_iv[:, j].tolist()}
         for stat, p in QUANTILES.items():
             entry[stat] = quantile(x, p)
         out[name] = entry
