@@ -50,6 +50,34 @@ def test_calibration_recovers_known_throttle(tmp_path, synthetic_times):
     assert (tmp_path / "out" / "gate_times.png").exists()
 
 
+def test_calibration_that_ends_at_a_bound_says_so(tmp_path, synthetic_times, capsys):
+    """The measured times need C = 0.36e-6, above the upper bound 0.34e-6: the fit ends
+    against it (the logistic map approaches a bound without reaching it), and the flag
+    says that the sum of squares still falls beyond it (dcost/dC < 0 there)."""
+    path = tmp_path / "cal.toml"
+    path.write_text(_calibration_text(synthetic_times).replace("high = 0.5e-6", "high = 0.34e-6"))
+    result = run_design(load_design(path), tmp_path / "out")
+    assert 0.336e-6 < result["fitted"]["C"] <= 0.34e-6
+    (flag,) = result["at_bounds"]
+    assert (flag["name"], flag["bound"], flag["still_improves"]) == ("C", "upper", True)
+    assert flag["gradient"] < 0
+    # Against central differences of the cost through two independent solves.
+    def cost(c):
+        metrics = lj.simulate(lj.Params(C=c), t1=2.5, gates=tuple(map(tuple, GATES))).metrics
+        model = [metrics["t_gate0"]] * 3 + [metrics["t_gate1"]] * 2
+        measured = [t for times in synthetic_times for t in times]
+        return sum((a - b) ** 2 for a, b in zip(model, measured, strict=True))
+
+    c, h = result["fitted"]["C"], 1e-10
+    assert flag["gradient"] == pytest.approx((cost(c + h) - cost(c - h)) / (2 * h), rel=1e-3)
+    saved = json.loads((tmp_path / "out" / "design.json").read_text())
+    assert saved["note"].startswith("C against its upper bound (")
+    assert "of its range from it), and the sum of squared residuals still falls that way" in (
+        saved["note"])
+    assert cli.main(["design", str(path), "--out", str(tmp_path / "again")]) == 0
+    assert "C against its upper bound" in capsys.readouterr().err
+
+
 def test_target_design_meets_plateau(tmp_path):
     path = tmp_path / "target.toml"
     path.write_text("""

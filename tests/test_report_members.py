@@ -153,6 +153,46 @@ def test_tornado_is_the_exact_swing_between_p10_and_p90(corner):
     assert "from its 10th to its 90th percentile" in text
 
 
+def test_tornado_values_are_members_solved_at_p10_and_p90(corner):
+    """Each end of a bar is the metric of a member solved at the parameter's p10 (p90),
+    the others at their medians: a direct `simulate` of that member gives it, and it lies
+    inside the range of the members' values (a linear estimate need not)."""
+    result, report = corner
+    table = result.table
+    medians = {p: float(np.median(table[p])) for p in ("m", "C", "Fs")}
+    settings = {"stop_fraction": 0.3, "gates": ((0.02, 0.05),)}
+    for metric in ("v_plateau", "v_peak"):
+        swing = pd.read_csv(report.parent / f"swing_{metric}.csv").set_index("param")
+        values = table[metric].dropna()
+        for name in ("m", "C", "Fs"):
+            lo, hi = np.percentile(table[name], [10, 90])
+            for x, column in ((lo, "low"), (hi, "high")):
+                member = lj.Params(E=3e7, **{**medians, name: float(x)})
+                direct = lj.simulate(member, t1=1.0, **settings).metrics[metric]
+                shown = swing.loc[name, column]
+                if np.isnan(direct):  # no plateau by half its run: none shown either
+                    assert np.isnan(shown), (metric, name, column)
+                    continue
+                # The CSV keeps 7 digits; the two solves agree to the solver's tolerance.
+                assert shown == pytest.approx(direct, rel=1e-5), (metric, name, column)
+                assert values.min() <= shown <= values.max(), (metric, name, column)
+        assert {"low_linear", "high_linear", "swing_linear"} <= set(swing.columns)
+
+
+def test_two_reports_of_one_sweep_write_identical_csvs(corner, tmp_path):
+    import shutil
+
+    result, report = corner
+    first = {path.name: path.read_bytes() for path in sorted(report.parent.glob("*.csv"))}
+    copy = tmp_path / "sweep"
+    shutil.copytree(result.store.root, copy, ignore=shutil.ignore_patterns("report"))
+    again = write_report(copy)
+    second = {path.name: path.read_bytes() for path in sorted(again.parent.glob("*.csv"))}
+    assert first.keys() == second.keys() and "swing_v_plateau.csv" in first
+    for name, data in first.items():
+        assert second[name] == data, name
+
+
 def test_differentiated_only_parameters_are_apart(corner):
     result, report = corner
     fixed = pd.read_csv(report.parent / "elasticities_fixed_v_plateau.csv")

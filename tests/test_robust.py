@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from lugre_jax import cli
-from lugre_jax.studies import robust
+from lugre_jax.studies import robust, verdicts
 from lugre_jax.studies.design import load_design, run_design
 from lugre_jax.sweep import members
 from lugre_jax.sweep.executors import InProcess
@@ -124,6 +124,29 @@ def test_saa_gradients_match_central_differences(saa, stat):
         fd_p = (plus["probabilities"][0] - minus["probabilities"][0]) / (2 * h)
         assert at["dp_dx"][0][i] == pytest.approx(fd_p, rel=1e-4, abs=1e-7), (stat, i)
     assert np.all(np.isfinite(at["df_dx"])) and np.all(np.isfinite(at["dp_dx"][0]))
+
+
+def test_a_design_at_a_bound_is_flagged_and_the_chance_verdict_is_honest(tmp_path):
+    """The smallest dead volume gives the smallest overshoot: V0 ends on its lower bound
+    with d(p95 overshoot)/dV0 > 0, and design.json, its note and the report say so; each
+    out-of-sample constraint carries the verdict of its own interval."""
+    text = (TWO_VARIABLES.replace("STAT", "p95")
+            .replace("seed = 1", "seed = 1\nmax_iterations = 12\nvalidation_members = 64"))
+    result = run_design(load_design(_write(tmp_path, text)), tmp_path / "out")
+    assert result["design"]["V0"] == pytest.approx(4e-4, rel=1e-3)
+    flags = {flag["name"]: flag for flag in result["at_bounds"]}
+    assert flags["V0"]["bound"] == "lower" and flags["V0"]["still_improves"] is True
+    assert flags["V0"]["gradient"] == result["sensitivities"]["V0"]["d_statistic"] > 0
+    assert "V0 at its lower bound, and the p95 of overshoot still falls that way" in result["note"]
+    report = (tmp_path / "out" / "report" / "report.md").read_text()
+    assert "**V0 at its lower bound, and the p95 of overshoot still falls that way" in report
+    assert "| V0 | m^3 |" in report and "| C | m^3/(s*Pa^0.5) |" in report
+    (constraint,) = result["validation"]["constraints"]
+    verdict = verdicts.chance(constraint["probability"], constraint["interval"], 0.9)
+    assert constraint["verdict"] == verdict and f"| {verdict} |" in report
+    if result["status"] != "infeasible":
+        assert (result["status"] == "met_in_estimate") == (verdict == verdicts.MET_IN_ESTIMATE)
+        assert ("every constraint is met" in result["note"]) == (verdict == verdicts.MET)
 
 
 def test_unreachable_spec_ends_infeasible_with_the_best_design(tmp_path):

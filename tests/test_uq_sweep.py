@@ -103,6 +103,16 @@ def test_report_shows_the_spec_and_the_statistics(uncertain_sweep, tmp_path):
     report = write_report(result.store.root)
     text = report.read_text()
     assert "## P(v_plateau in spec)" in text and "Which input's spread moves v_plateau" in text
+    # The inputs as the config gave them: each distribution, the correlation, the spec.
+    inputs = text.split("## Inputs as given")[1].split("\n## ")[0]
+    for row in ("| m | kg | normal: mean 80 kg, sd 8 kg |",
+                "| C | m^3/(s*Pa^0.5) | truncnormal: low 2.8e-07 m^3/(s*Pa^0.5), high 4e-07 "
+                "m^3/(s*Pa^0.5), mean 3.4e-07 m^3/(s*Pa^0.5), sd 3e-08 m^3/(s*Pa^0.5) |",
+                "| Fc | N | triangular: low 40 N, high 70 N, mode 56 N |",
+                "| E | bar | lognormal: median 3000 bar, sigma 0.4 |",
+                "| m | E | 0.6 |", "Spec: v_plateau ≥ 0.045 m/s and ≤ 0.055 m/s."):
+        assert row in inputs, row
+    assert "Drawn by `sobol` (seed 5), 1,024 members" in inputs
     assert (report.parent / "spec_v_plateau.png").stat().st_size > 10_000
     statistics = pd.read_csv(report.parent / "statistics.csv")
     assert "v_plateau" in set(statistics["metric"])
@@ -140,6 +150,13 @@ def test_extend_solves_only_the_new_members(tmp_path, method):
     resumed = run_sweep(config, out, executor=InProcess(), progress=False, plots=False,
                         resume=True)  # fmt: skip
     assert resumed.run["solved_this_run"] == 0 and resumed.run["members"] == 40
+    # The history is kept: the report's convergence figure marks each extension.
+    assert again.run["convergence"]["grown_from"] == [16, 32]
+    assert 16 in again.run["convergence"]["members"] and 32 in again.run["convergence"]["members"]
+    text = write_report(out).read_text()
+    assert "extended from 16, 32 members" in text
+    if method == "lhs":  # a Latin hypercube records each extension in its config
+        assert "of which 16, 8 added by `--extend`" in text
 
 
 def test_killed_extend_resumes_with_every_member_once(tmp_path):

@@ -343,10 +343,9 @@ def _bound_flags(config: DesignConfig, fitted: dict[str, float], transform, obje
                  text: str) -> list[dict]:  # fmt: skip
     """`verdicts.at_bounds` of the fitted variables, with d objective / d variable at the
     result (`transform`: `jax.grad` or `jax.jacfwd`, as the settings' adjoint allows),
-    computed only where one ends at a bound: it costs a compile of its own."""
+    computed only where one ends near a bound: it costs a compile of its own."""
     names = [n for n in config.fit if n in fitted]
-    flags = verdicts.at_bounds({n: fitted[n] for n in names}, config.bounds)
-    if not flags:
+    if not verdicts.near_bounds({n: fitted[n] for n in names}, config.bounds):
         return []
     theta = jnp.asarray([fitted[n] for n in names])
     slope = jax.jit(transform(lambda x: objective(dict(zip(names, x, strict=True)))))(theta)

@@ -314,9 +314,13 @@ def _uncertainty_sections(sweep: _Sweep, out: Path) -> list[str]:
                   markdown_table(frame), ""]  # fmt: skip
     conv = run.get("convergence")
     if conv and len(conv["members"]) > 1:
-        png = plots.convergence(conv, out / "convergence.png", extended_from=_grown_from(sweep))
+        grown_from = _grown_from(sweep)
+        png = plots.convergence(conv, out / "convergence.png", extended_from=grown_from)
         lines += ["## Convergence with the number of members", "", f"![convergence]({png.name})",
                   ""]  # fmt: skip
+        if grown_from:
+            lines += ["Dotted: where `--extend` added members to the sweep, extended from "
+                      f"{', '.join(f'{k:,}' for k in grown_from)} members.", ""]  # fmt: skip
     return lines
 
 

@@ -15,6 +15,10 @@ from collections.abc import Mapping
 # studies scale them) of a bound ends there: the logistic map of calibrate and target
 # approaches a bound without reaching it, SLSQP lands on it exactly.
 AT_BOUND = 1e-4
+# Closer than this to a bound, with the objective still falling towards it, a variable
+# presses against it: the logistic map's Levenberg-Marquardt steps shrink with its slope
+# there and stall short of AT_BOUND (calibrate ends ~1 % of its box from the bound).
+NEAR_BOUND = 0.02
 MET = "met"
 MET_IN_ESTIMATE = "met in estimate, not with 95 % confidence"
 NOT_MET = "not met"
@@ -27,28 +31,39 @@ def _position(value: float, low: float, high: float) -> float:
     return (value - low) / (high - low)
 
 
+def near_bounds(values: Mapping[str, float],
+                bounds: Mapping[str, tuple[float, float]]) -> list[str]:  # fmt: skip
+    """The variables of `values` within `NEAR_BOUND` of one of their `bounds`: those that
+    `at_bounds` may flag, given their gradients."""
+    return [name for name, value in values.items() if name in bounds
+            and not NEAR_BOUND < _position(value, *bounds[name]) < 1 - NEAR_BOUND]  # fmt: skip
+
+
 def at_bounds(values: Mapping[str, float], bounds: Mapping[str, tuple[float, float]],
               gradient: Mapping[str, float] | None = None,
               objective: str = "the objective") -> list[dict]:  # fmt: skip
-    """The variables of `values` that end at one of their `bounds`, each as {"name",
-    "bound" ("lower"/"upper"), "value", "gradient" (d objective / d variable, or None),
-    "still_improves" (whether the objective, minimised, still falls beyond the bound, or
-    None without a gradient), "text"}."""
+    """The variables of `values` that end at one of their `bounds` (within `AT_BOUND` of
+    it, or within `NEAR_BOUND` with the objective still falling towards it), each as
+    {"name", "bound" ("lower"/"upper"), "value", "gradient" (d objective / d variable, or
+    None), "still_improves" (whether the objective, minimised, still falls beyond the
+    bound, or None without a gradient), "text"}."""
     out = []
-    for name, value in values.items():
-        if name not in bounds:
-            continue
-        low, high = bounds[name]
-        where = _position(value, low, high)
-        if AT_BOUND < where < 1 - AT_BOUND:
-            continue
-        side = "lower" if where <= AT_BOUND else "upper"
+    for name in near_bounds(values, bounds):
+        value = values[name]
+        where = _position(value, *bounds[name])
+        side = "lower" if where < 0.5 else "upper"
         slope = None if gradient is None else gradient.get(name)
-        text = f"{name} at its {side} bound"
         improves = None
         if slope is not None and math.isfinite(slope):
             # Beyond the lower bound is the direction of a decreasing variable.
             improves = slope > 0 if side == "lower" else slope < 0
+        on = min(where, 1 - where) <= AT_BOUND
+        if not on and not improves:
+            continue
+        text = (f"{name} at its {side} bound" if on else
+                f"{name} against its {side} bound ({min(where, 1 - where):.1%} of its range "
+                "from it)")  # fmt: skip
+        if improves is not None:
             way = "still falls" if improves else "rises"
             text += f", and {objective} {way} that way (d/d{name} = {slope:+.4g})"
             if improves:
