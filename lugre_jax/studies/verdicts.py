@@ -56,7 +56,7 @@ def at_bounds(values: Mapping[str, float], bounds: Mapping[str, tuple[float, flo
         improves = None
         if slope is not None and math.isfinite(slope):
             # Beyond the lower bound is the direction of a decreasing variable.
-            improves = slope > 0 if side == "lower" else slope < 0
+            improves = bool(slope > 0 if side == "lower" else slope < 0)
         on = min(where, 1 - where) <= AT_BOUND
         if not on and not improves:
             continue
