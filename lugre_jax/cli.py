@@ -36,9 +36,9 @@ EXIT_FAILED = 1
 # reports its own status) and traces can be exported for the next process (`compiled.py`);
 # equinox reads EQX_ON_ERROR once, at import, so it is set before anything imports it.
 _SOLVER_ENVIRONMENT = {"simulate", "steady", "sweep", "bench", "design", "reproduce",
-                       "compare", "classic"}  # fmt: skip
+                       "compare", "classic", "report"}  # fmt: skip
 # Commands that do not solve here, or configure JAX themselves (`sweep`, where it solves).
-_NOT_CONFIGURED = {"sweep", "report", "worker", "cache", "export", "compare-sweeps"}
+_NOT_CONFIGURED = {"sweep", "worker", "cache", "export", "compare-sweeps"}
 # In the order `--help` lists them.
 _COMMANDS = (simulate, sweep_command, steady, report, compare_sweeps, export, design, classic,
              compare, bench, worker, cache, reproduce)  # fmt: skip

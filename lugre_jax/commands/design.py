@@ -27,6 +27,8 @@ def run(args) -> int:
     count = len(iterations) if isinstance(iterations, list) else iterations
     print(f"{result['kind']}: {fitted}; status {result['status']}, "
           f"{count} iterations; wrote {args.out}/design.json")  # fmt: skip
-    if result.get("status") not in ("ok", None) and result.get("note"):
+    # A variable at a bound is worth a note even where the study is "ok".
+    unsettled = result.get("status") not in ("ok", None) or result.get("at_bounds")
+    if unsettled and result.get("note"):
         print(f"lugre-jax: note: {result['note']}", file=sys.stderr)
     return 0

@@ -34,6 +34,7 @@ def add(sub) -> None:
 def run(args) -> int:
     from ..model.friction import passivity_warning
     from ..model.names import unit, unit_for_people
+    from ..model.params import parse_assignment
     from ..paths import check_output_file
     from ..solver.member import simulate
 
@@ -52,7 +53,9 @@ def run(args) -> int:
     if args.plot:
         from .. import plots
 
-        plots.trajectory(result.trajectory, args.plot, title="lugre-jax simulate")
+        given = {name: getattr(params, name) for name, _ in map(parse_assignment, args.set)}
+        plots.trajectory(result.trajectory, args.plot, title=plots.member_title(
+            "lugre-jax simulate", given, result.metrics["status"]))  # fmt: skip
         wrote.append(args.plot)
     for path in wrote:  # on stderr under --json, whose stdout is the one JSON object
         print(f"wrote {path}", file=sys.stderr if args.json else sys.stdout)
