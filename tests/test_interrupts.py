@@ -137,7 +137,7 @@ def test_bayes_interrupted_stops_its_chains(tmp_path):
 
 
 @pytest.mark.parametrize(("where", "source"), [
-    ("lugre_jax.studies.robust:optimise", "robust_throttle.toml"),
+    ("lugre_jax.studies.robust.study:optimise", "robust_throttle.toml"),
     ("lugre_jax.studies.design:run_design", "calibrate_paper.toml"),
 ], ids=["robust", "calibrate"])  # fmt: skip
 def test_design_interrupted_writes_nothing(tmp_path, where, source):

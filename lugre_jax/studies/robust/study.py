@@ -35,27 +35,27 @@ from typing import Any
 
 import numpy as np
 
-from ..config_io import (
+from ...config_io import (
     ConfigError,
     check_keys,
     choice,
     number,
     parameter_tables,
 )
-from ..execution.session import SessionSpec
-from ..model.names import SIGNS
-from ..solver.columns import (
+from ...execution.session import SessionSpec
+from ...model.names import SIGNS
+from ...solver.columns import (
     DERIVED_METRICS,
     NOT_DIFFERENTIABLE,
     add_derived,
     derivative_name,
     metric_names,
 )
-from ..sweep import sampling
-from ..sweep.config import SweepConfig, parse_config
-from ..sweep.uncertainty import json_safe
-from ..uq import summary as uq_summary
-from . import verdicts
+from ...sweep import sampling
+from ...sweep.config import SweepConfig, parse_config
+from ...sweep.uncertainty import json_safe
+from ...uq import summary as uq_summary
+from .. import verdicts
 
 _TOP_KEYS = ("design", "params", "correlation", "base", "simulation", "execution")
 _DESIGN_KEYS = ("kind", "members", "seed", "method", "vars", "objective", "constraint",
@@ -351,7 +351,7 @@ class Sample:
     def solve(self, design: dict[str, float]) -> dict[str, np.ndarray]:
         """Every member's columns at `design` (metrics, `overshoot`, their derivatives, the
         status labels), in member order."""
-        from ..sweep.engine import solve_members
+        from ...sweep.engine import solve_members
 
         values = {**self.values, **{k: np.full(self.count, v) for k, v in design.items()}}
         columns = solve_members(self.executor, self.spec, values).columns
@@ -360,7 +360,7 @@ class Sample:
 
 
 def spec_of(config: RobustConfig, uncertainty: SweepConfig) -> SessionSpec:
-    from ..sweep.engine import session_spec
+    from ...sweep.engine import session_spec
 
     spec = session_spec(uncertainty)
     return dataclasses.replace(spec, sensitivity=(config.metrics(), config.names))
@@ -522,7 +522,7 @@ def members_needed(inside: float, target: float, members: int) -> int:
 
 def run(config: RobustConfig, out_dir: str | Path) -> dict[str, Any]:
     """Optimise, validate, and write DIR/design.json and DIR/report/; return the result."""
-    from ..sweep.engine import make_executor
+    from ...sweep.engine import make_executor
 
     started = time.perf_counter()
     workers = config.uncertainty.execution.workers
@@ -646,8 +646,8 @@ def _elasticity(gradient: float, value: float, statistic: float) -> float | None
 
 
 def _report(config: RobustConfig, result: dict, start: dict, design: dict, out: Path) -> None:
-    from .. import plots
-    from ..model.names import label, unit_for_people
+    from ... import plots
+    from ...model.names import label, unit_for_people
 
     def quantity(name: str, value) -> str:  # '0.0003 m^3', '3 bar': in the unit people read
         if value is None:
