@@ -29,7 +29,7 @@ def member_title(member: int | str | None, values: Mapping[str, float],
                  status: str | None = None) -> str:  # fmt: skip
     """A member's figure title: 'member 893 (ok): m = 80 kg, E = 3000 bar', its parameters
     (those that differ from the others', in the unit people read) and its status."""
-    from .model.names import unit_for_people
+    from ..model.names import unit_for_people
 
     head = member if isinstance(member, str) else ("member" if member is None
                                                    else f"member {member}")  # fmt: skip
@@ -112,7 +112,7 @@ def _metric_panels(flat, table, metric: str, varied, log_names=()) -> int:
     in the units people read (`names.label`). The members without a value are marked
     where they lie along each parameter (a cross per status at the panel's foot); returns
     the number of panels drawn."""
-    from .model.names import label, unit_for_people
+    from ..model.names import label, unit_for_people
 
     _, factor = unit_for_people(metric)
     values = table[metric].to_numpy(dtype=float)
@@ -181,7 +181,7 @@ def sweep_figure(table, varied, path: str | Path, *, log_names=(), sensitivity=N
     sensitivities of v_plateau, the distribution of its elasticity to each parameter.
     Drawn from at most `SCATTER_POINTS` members per panel, rasterized: a figure of a
     million members costs what one of a few thousand does."""
-    from .solver.columns import elasticity_name
+    from ..solver.columns import elasticity_name
 
     wrt = []
     if sensitivity is not None and "v_plateau" in sensitivity.metrics:
@@ -213,7 +213,7 @@ def tornado(rows, path: str | Path, *, metric: str, centre: float, title: str) -
     """A tornado in the metric's unit: for each parameter, a bar from the metric's value
     at the parameter's low end to that at its high end (`rows`: "param", "low", "high",
     in SI), about `centre`; the widest on top."""
-    from .model.names import label, unit_for_people
+    from ..model.names import label, unit_for_people
 
     _, factor = unit_for_people(metric)
     frame = rows.iloc[::-1]
@@ -235,7 +235,7 @@ def tornado(rows, path: str | Path, *, metric: str, centre: float, title: str) -
 def overlaid_distributions(a, b, metrics, path: str | Path, *, labels: tuple[str, str]) -> Path:
     """Each metric's distribution in the tables `a` and `b` (members with a value),
     overlaid on common bins, a panel per metric, with each median drawn."""
-    from .model.names import label, unit_for_people
+    from ..model.names import label, unit_for_people
 
     fig, flat, rows = _grid(len(metrics), height=3.0)
     for ax, metric in zip(flat, metrics, strict=False):
@@ -264,7 +264,7 @@ def spec_histogram(values, low, high, path: str | Path, *, metric: str,
                    probability: dict) -> Path:  # fmt: skip
     """The members' distribution of `metric` with the spec limits drawn and the share
     inside (with its interval) in the title, in the unit people read."""
-    from .model.names import label, unit_for_people
+    from ..model.names import label, unit_for_people
 
     _, factor = unit_for_people(metric)
     values = np.asarray(values, dtype=float)
@@ -297,7 +297,7 @@ def convergence(conv: dict, path: str | Path, *, extended_from=()) -> Path:
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
     fig, axes = _panels(rows, cols, (4.2 * cols, 2.8 * rows))
-    from .model.names import label, unit_for_people
+    from ..model.names import label, unit_for_people
 
     for ax, (name, series) in zip(axes.ravel(), panels, strict=False):
         metric = name.split()[0]
@@ -354,7 +354,7 @@ def design_convergence(iterates, targets, path: str | Path, *, objective: str,
 def before_after(start, design, path: str | Path, *, metric: str, low=None, high=None) -> Path:
     """The distribution of `metric` at the start and at the design, spec limits drawn, in
     the unit people read (the values and limits SI)."""
-    from .model.names import label, unit_for_people
+    from ..model.names import label, unit_for_people
 
     _, factor = unit_for_people(metric)
     start, design = (np.asarray(a, dtype=float) for a in (start, design))
