@@ -1,95 +1,16 @@
-"""Figures (matplotlib, Agg backend: files only, no display needed)."""
+"""Figures of a sweep's table and of its report: a metric against each varied parameter,
+tornado, spec histograms, the estimates' convergence, Sobol indices, two sweeps'
+distributions compared."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import matplotlib.ticker
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
-
-
-def _save(fig, path: str | Path, *, tight: bool = True, fast: bool = False) -> Path:
-    """`fast`: for a figure on the path of every sweep, PNG compression level 1 (6 is the
-    default: a file ~1.5× as large, written in a fraction of the time)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if tight:  # measures every label's extent: ~0.3 s for a figure of six panels
-        fig.tight_layout()
-    fig.savefig(path, dpi=120, pil_kwargs={"compress_level": 1} if fast else None)
-    plt.close(fig)
-    return path
-
-
-def member_title(member: int | str | None, values: Mapping[str, float],
-                 status: str | None = None) -> str:  # fmt: skip
-    """A member's figure title: 'member 893 (ok): m = 80 kg, E = 3000 bar', its parameters
-    (those that differ from the others', in the unit people read) and its status."""
-    from ..model.names import unit_for_people
-
-    head = member if isinstance(member, str) else ("member" if member is None
-                                                   else f"member {member}")  # fmt: skip
-    head += f" ({status})" if status else ""
-    shown = []
-    for name, value in values.items():
-        unit, factor = unit_for_people(name)
-        shown.append(f"{name} = {float(value) * factor:.4g} {unit}".rstrip(" -"))
-    return f"{head}: {', '.join(shown)}" if shown else head
-
-
-def trajectory(traj: Mapping[str, np.ndarray], path: str | Path, title: str = "") -> Path:
-    """Velocity, acceleration, pressure and friction force against time."""
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
-    t = traj["t"]
-    panels = [
-        ("v", "velocity v [m/s]", 1.0),
-        ("a", "acceleration a [m/s²]", 1.0),
-        ("p2", "rod-chamber pressure p2 [bar]", 1e-5),
-        ("F", "friction force F [N]", 1.0),
-    ]
-    for ax, (key, label, factor) in zip(axes.flat, panels, strict=True):
-        ax.plot(t, traj[key] * factor, lw=1.0)
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    for ax in axes[-1]:
-        ax.set_xlabel("time t [s]")
-    if title:
-        fig.suptitle(title)
-    return _save(fig, path)
-
-
-def curves(
-    series: Mapping[str, tuple[np.ndarray, np.ndarray]],
-    path: str | Path,
-    *,
-    ylabel: str,
-    title: str,
-    hlines: Mapping[str, float] | None = None,
-    xlim: tuple[float, float] | None = None,
-    ylim: tuple[float, float] | None = None,
-) -> Path:
-    """One panel: labelled (t, y) curves, with optional labelled horizontal references."""
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for label, (t, y) in series.items():
-        ax.plot(t, y, lw=1.1, label=label)
-    for label, value in (hlines or {}).items():
-        ax.axhline(value, ls="--", lw=0.9, color="k", alpha=0.6)
-        ax.annotate(label, (ax.get_xlim()[1], value), ha="right", va="bottom", fontsize=8)
-    ax.set_xlabel("time t [s]")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    if xlim:
-        ax.set_xlim(*xlim)
-    if ylim:
-        ax.set_ylim(*ylim)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    return _save(fig, path)
-
+from . import figure
 
 SCATTER_POINTS = 4000  # at most this many members drawn per panel (a uniform sample)
 # Members without a value of the metric drawn: a marker per status, at the foot of the panel.
@@ -172,7 +93,7 @@ def _finish_grid(fig, flat, panels: int, rows: int, title: str, path, *, fast: b
     # Fixed margins, not tight_layout: the sweep's figure is on the path of every sweep.
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.1 if rows > 1 else 0.17,
                         top=0.9 if rows > 1 else 0.82, wspace=0.32, hspace=0.42)  # fmt: skip
-    return _save(fig, path, tight=False, fast=fast)
+    return figure.save(fig, path, tight=False, fast=fast)
 
 
 def sweep_figure(table, varied, path: str | Path, *, log_names=(), sensitivity=None) -> Path:
@@ -229,7 +150,7 @@ def tornado(rows, path: str | Path, *, metric: str, centre: float, title: str) -
     ax.set_xlabel(label(metric))
     ax.set_title(f"{title}\n(blue: rises with the parameter; red: falls)", fontsize=9)
     ax.grid(alpha=0.3, axis="x")
-    return _save(fig, path)
+    return figure.save(fig, path)
 
 
 def overlaid_distributions(a, b, metrics, path: str | Path, *, labels: tuple[str, str]) -> Path:
@@ -284,7 +205,7 @@ def spec_histogram(values, low, high, path: str | Path, *, metric: str,
     ax.set_ylabel("members")
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return figure.save(fig, path)
 
 
 def convergence(conv: dict, path: str | Path, *, extended_from=()) -> Path:
@@ -296,7 +217,7 @@ def convergence(conv: dict, path: str | Path, *, extended_from=()) -> Path:
     panels += [(f"P({m} in spec)", series) for m, series in conv["spec"].items()]
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
-    fig, axes = _panels(rows, cols, (4.2 * cols, 2.8 * rows))
+    fig, axes = figure.panels(rows, cols, (4.2 * cols, 2.8 * rows))
     from ..model.names import label, unit_for_people
 
     for ax, (name, series) in zip(axes.ravel(), panels, strict=False):
@@ -325,55 +246,7 @@ def convergence(conv: dict, path: str | Path, *, extended_from=()) -> Path:
     title = "estimates and their 95 % intervals as members are added"
     if len(extended_from):
         title += f" (dotted: extended from {', '.join(f'{k:,}' for k in extended_from)})"
-    return _finish(fig, axes, title, Path(path))
-
-
-def design_convergence(iterates, targets, path: str | Path, *, objective: str,
-                       factor: float = 1.0) -> Path:  # fmt: skip
-    """A design study's objective (`objective`: its label with its unit; the values SI,
-    times `factor`) and each constraint's probability at every iterate."""
-    fig, axes = _panels(1, 2, (10, 3.6))
-    steps = np.arange(len(iterates))
-    axes[0, 0].plot(steps, [it["objective"] * factor for it in iterates], "o-", ms=3)
-    axes[0, 0].set_title(objective, fontsize=10)
-    axes[0, 0].set_ylabel(objective, fontsize=8)
-    for j, target in enumerate(targets):
-        line = axes[0, 1].plot(steps, [it["constraints"][j]["probability"] for it in iterates],
-                               "o-", ms=3, label=iterates[0]["constraints"][j]["metric"])[0]
-        axes[0, 1].axhline(target, color=line.get_color(), ls="--", lw=1)
-    axes[0, 1].set_title("P(constraint met) on the common members (dashed: target)",
-                         fontsize=10)  # fmt: skip
-    axes[0, 1].set_ylabel("probability [-]", fontsize=8)
-    if targets:
-        axes[0, 1].legend(fontsize=8)
-    for ax in axes[0]:
-        ax.set_xlabel("iteration [-]")
-    return _finish(fig, axes, "design study: convergence", Path(path))
-
-
-def before_after(start, design, path: str | Path, *, metric: str, low=None, high=None) -> Path:
-    """The distribution of `metric` at the start and at the design, spec limits drawn, in
-    the unit people read (the values and limits SI)."""
-    from ..model.names import label, unit_for_people
-
-    _, factor = unit_for_people(metric)
-    start, design = (np.asarray(a, dtype=float) for a in (start, design))
-    start, design = start[np.isfinite(start)] * factor, design[np.isfinite(design)] * factor
-    fig, ax = plt.subplots(figsize=(7, 3.8))
-    both = np.concatenate([start, design])
-    bins = np.linspace(both.min(), both.max(), 60) if both.size else 10
-    ax.hist(start, bins=bins, density=True, alpha=0.5, label=f"start ({len(start)} members)")
-    ax.hist(design, bins=bins, density=True, alpha=0.5, label=f"design ({len(design)} members)")
-    for bound in (low, high):
-        if bound is not None:
-            ax.axvline(bound * factor, color="tab:red", ls="--", lw=1.5)
-    ax.set_xlabel(label(metric))
-    shown = unit_for_people(metric)[0]
-    ax.set_ylabel("density [-]" if shown in ("-", "") else f"density [1/({shown})]")
-    ax.set_title(f"{metric}: start and design" + (" (dashed: spec)" if low or high else ""))
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return figure.finish(fig, axes, title, Path(path))
 
 
 def sobol_bars(frame, path: str | Path, *, title: str) -> Path:
@@ -390,213 +263,4 @@ def sobol_bars(frame, path: str | Path, *, title: str) -> Path:
     ax.set_title(title)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
-    return _save(fig, path)
-
-
-def gate_comparison(measured, model, gates, path: str | Path) -> Path:
-    """Measured gate times (each run, and the mean) against the model's, per gate pair."""
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for i, times in enumerate(measured):
-        ax.scatter(np.full(len(times), i), times, color="tab:gray", s=14,
-                   label="measured runs" if i == 0 else None)  # fmt: skip
-        ax.scatter(i, np.mean(times), color="k", marker="_", s=300,
-                   label="measured mean" if i == 0 else None)  # fmt: skip
-    ax.scatter(range(len(model)), model, color="tab:red", marker="x", s=60, label="model")
-    ax.set_xticks(range(len(gates)), [f"{1e3 * a:.0f}-{1e3 * b:.0f} mm" for a, b in gates])
-    ax.set_ylabel("travel time between the gates [s]")
-    ax.set_title("calibration: gate times")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    return _save(fig, path)
-
-
-def work_precision(solvers: dict, path: str | Path) -> Path:
-    """The bench's work-precision figure: members/s against the worst (solid) and median
-    (dotted) error of v(t1), per solver over its tolerances, defaults circled; with
-    sensitivities, a second panel against the worst elasticity error. From the solvers
-    section's `work_precision` rows (older results: its `rows`, one panel)."""
-    wp = solvers.get("work_precision")
-    if wp is None:
-        return _work_precision_rows(solvers["rows"], path)
-    kinds = [k for k in ("plain", "sensitivity") if any(r["kind"] == k for r in wp["rows"])]
-    fig, axes = plt.subplots(1, len(kinds), figsize=(7.5 * len(kinds), 5), squeeze=False)
-    for ax, kind in zip(axes[0], kinds, strict=True):
-        lines: dict[str, list] = {}
-        for row in wp["rows"]:
-            if row["kind"] == kind:
-                lines.setdefault(row["solver"], []).append(row)
-        for solver, items in lines.items():
-            items = sorted(items, key=lambda r: r["tol"])
-            speed = [r["members_per_s"] for r in items]
-            key = "err_max" if kind == "plain" else "elasticity_err_max"
-            worst = [max(r[key], 1e-16) for r in items]
-            (line,) = ax.plot(speed, worst, "o-", label=f"{solver} (worst)")
-            if kind == "plain":
-                ax.plot(speed, [max(r["err_median"], 1e-16) for r in items], ":x",
-                        color=line.get_color(), label=f"{solver} (median)")  # fmt: skip
-            for r, x, y in zip(items, speed, worst, strict=True):
-                ax.annotate(f"{r['tol']:g}", (x, y), fontsize=6, xytext=(3, 3),
-                            textcoords="offset points")  # fmt: skip
-                if r["default"]:
-                    ax.scatter([x], [y], s=160, facecolors="none", edgecolors="k", zorder=3)
-        if kind == "plain":
-            ax.axhline(wp["error_target"], color="grey", lw=0.8, ls="--")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("members/s (one process)")
-        ax.set_ylabel("relative error of v(t1)" if kind == "plain"
-                      else "worst elasticity error of v(t1)")  # fmt: skip
-        ax.set_title(f"work-precision, {kind} (circled: defaults; labels: rtol = atol)")
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7)
-    return _save(fig, path)
-
-
-def _work_precision_rows(rows, path: str | Path) -> Path:
-    """Worst error against the tight reference vs members/s, one line per solver group."""
-    fig, ax = plt.subplots(figsize=(7.5, 5))
-    groups: dict[str, list] = {}
-    for row in rows:
-        groups.setdefault(row["group"], []).append(row)
-    for group, items in groups.items():
-        items = sorted(items, key=lambda r: r["members_per_s"])
-        speed = [r["members_per_s"] for r in items]
-        error = [max(r["err_vs_reference_max"], 1e-16) for r in items]
-        ax.plot(speed, error, "o-", label=group)
-    return _log_log(fig, ax, path, "members/s", "worst relative error of v(t1)",
-                    "work-precision (same members, one run)")  # fmt: skip
-
-
-def end_to_end(endtoend: dict, path: str | Path) -> Path:
-    """Whole-process seconds against the number of members: the project and CVODES on 2
-    processes, plain sweeps and sensitivity sweeps."""
-    fig, ax = plt.subplots(figsize=(7.5, 5))
-    for kind, marker in (("plain", "o"), ("sensitivity", "s")):
-        rows = endtoend.get(kind) or []
-        if not rows:
-            continue
-        n = [r["members"] for r in rows]
-        ax.plot(n, [r["lugre_jax"]["seconds"] for r in rows], marker + "-", color="tab:blue",
-                label=f"lugre-jax sweep, {kind}")  # fmt: skip
-        ax.plot(n, [r["cvodes_2_processes"]["seconds"] for r in rows], marker + "--",
-                color="tab:red", label=f"CVODES, 2 processes, {kind}")  # fmt: skip
-    return _log_log(fig, ax, path, "members", "seconds, whole process (start to exit)",
-                    "end to end, same members, one run")  # fmt: skip
-
-
-def _log_log(fig, ax, path, xlabel: str, ylabel: str, title: str) -> Path:
-    """The benchmark figures' common finish: log-log axes, labels, grid, legend, saved."""
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    return _save(fig, path)
-
-
-# --- the classic LuGre experiments (`experiments/classic.py`) ----------------------------
-
-
-def _panels(rows: int, cols: int, size: tuple[float, float]):
-    fig, axes = plt.subplots(rows, cols, figsize=size, squeeze=False)
-    return fig, axes
-
-
-def _finish(fig, axes, title: str, path: Path) -> Path:
-    for ax in axes.flat:
-        ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    return _save(fig, path)
-
-
-def stick_slip(traj, summary, path: Path, *, fs: float, fc: float, title: str) -> Path:
-    """Stick-slip: positions, velocity with the slip onsets, spring and friction forces."""
-    fig, axes = _panels(3, 1, (9, 8))
-    t = traj["t"]
-    ax = axes[0, 0]
-    ax.plot(t, traj["x_spring"], "--", lw=1, label="spring end")
-    ax.plot(t, traj["x"], lw=1.2, label="mass x")
-    ax.set_ylabel("position [m]")
-    ax.legend(fontsize=8)
-    ax = axes[1, 0]
-    ax.plot(t, traj["v"], lw=1.2)
-    for onset in summary["slip_onsets_s"]:
-        ax.axvline(onset, color="k", lw=0.6, alpha=0.4)
-    ax.set_ylabel("velocity v [m/s]")
-    ax = axes[2, 0]
-    ax.plot(t, traj["F_applied"], lw=1, label="spring force")
-    ax.plot(t, traj["F"], lw=1.2, label="friction force F")
-    ax.axhline(fs, ls=":", color="k", lw=0.8, label="Fs, Fc")
-    ax.axhline(fc, ls=":", color="k", lw=0.8)
-    ax.set_ylabel("force [N]")
-    ax.set_xlabel("time t [s]")
-    ax.legend(fontsize=8, loc="lower right")
-    return _finish(fig, axes, title, path)
-
-
-def presliding(traj, summary, path: Path, *, title: str) -> Path:
-    """Presliding: the force profile and displacement, and the hysteresis loop."""
-    fig, axes = _panels(1, 2, (12, 4.8))
-    t, x_um = traj["t"], traj["x"] * 1e6
-    ax = axes[0, 0]
-    ax.plot(t, x_um, lw=1.2, color="C0")
-    ax.set_xlabel("time t [s]")
-    ax.set_ylabel("displacement x [µm]", color="C0")
-    twin = ax.twinx()
-    twin.plot(t, traj["F_applied"], lw=1, color="C1")
-    twin.set_ylabel("applied force [N]", color="C1")
-    ax.set_title("force profile and displacement")
-    ax = axes[0, 1]
-    ax.plot(traj["F_applied"], x_um, lw=1.2)
-    ax.plot(traj["F_applied"][0], x_um[0], "ko", ms=4, label="start")
-    ax.set_xlabel("applied force [N]")
-    ax.set_ylabel("displacement x [µm]")
-    ax.set_title(f"hysteresis: max |x| = {summary['max_abs_x_m'] * 1e6:.1f} µm, "
-                 f"max |v| = {summary['max_abs_v_m_s']:.1e} m/s")  # fmt: skip
-    ax.legend(fontsize=8)
-    return _finish(fig, axes, title, path)
-
-
-def frictional_lag(loops, summary, steady_v, steady_f, path: Path, *, title: str) -> Path:
-    """Frictional lag: friction against velocity, one loop per ω, and the steady curve."""
-    fig, axes = _panels(1, 1, (8, 5.5))
-    ax = axes[0, 0]
-    ax.plot(steady_v * 1e3, steady_f, "k--", lw=1, label="steady state g(v) + σ2·v")
-    for omega, width in zip(summary["omegas_rad_s"], summary["max_force_gap_N"], strict=True):
-        loop = loops[omega]
-        ax.plot(loop["v_prescribed"] * 1e3, loop["F"], lw=1.3,
-                label=f"ω = {omega:g} rad/s (max gap {width:.3f} N)")  # fmt: skip
-    ax.set_xlabel("velocity v [mm/s]")
-    ax.set_ylabel("friction force F [N]")
-    ax.legend(fontsize=8)
-    return _finish(fig, axes, title, path)
-
-
-def breakaway(runs, summary, path: Path, *, title: str) -> Path:
-    """Break-away: friction against the rising applied force, and the break-away force
-    against the force rate."""
-    fig, axes = _panels(1, 2, (12, 4.8))
-    ax = axes[0, 0]
-    rates = summary["rates_N_s"]
-    for r in rates[:: max(1, len(rates) // 5)]:
-        traj = runs[r]
-        ax.plot(traj["F_applied"], traj["F"], lw=1.1, label=f"r = {r:.3g} N/s")
-    ax.set_xlabel("applied force r·t [N]")
-    ax.set_ylabel("friction force F [N]")
-    ax.set_title("friction force while the applied force rises")
-    ax.legend(fontsize=8)
-    ax = axes[0, 1]
-    ax.semilogx(rates, summary["breakaway_force_N"], "o-", label="break-away force (peak F)")
-    ax.semilogx(rates, summary["applied_force_at_breakaway_N"], "s--", ms=4,
-                label="applied force at that instant")  # fmt: skip
-    ax.axhline(summary["Fs_N"], ls=":", color="k", lw=0.8)
-    ax.axhline(summary["Fc_N"], ls=":", color="k", lw=0.8)
-    ax.annotate("Fs", (rates[0], summary["Fs_N"]), va="bottom", fontsize=8)
-    ax.annotate("Fc", (rates[0], summary["Fc_N"]), va="bottom", fontsize=8)
-    ax.set_xlabel("rate of the applied force r [N/s]")
-    ax.set_ylabel("force [N]")
-    ax.set_title("break-away force against the force rate")
-    ax.legend(fontsize=8)
-    return _finish(fig, axes, title, path)
+    return figure.save(fig, path)
