@@ -15,7 +15,7 @@ From the bottom up (a module may import its own layer and those below it):
 - sweep: `sweep/` (it draws nothing: `run_sweep` returns the table and run facts)
 - api: the package's `__init__` (which re-exports the model's and the solver's API, and
   the readers of a finished sweep)
-- plots: `plots` (figures of tables; the studies draw theirs with it)
+- plots: `plots/` (figures of tables; the studies draw theirs with it)
 - studies: `studies/`, `experiments/`, `peers/`
 - front: `cli`, `commands/` (a module per command), `bench/`
 
