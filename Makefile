@@ -33,7 +33,7 @@ reproduce: setup
 # core per process; the compiled solves are shared through the persistent cache.
 test: setup
 	$(BIN)/ruff check lugre_jax tests benchmarks
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=25
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
