@@ -83,6 +83,21 @@ def worker_environment() -> dict[str, str]:
     return {"XLA_FLAGS": " ".join(flags), "EQX_ON_ERROR": os.environ.get("EQX_ON_ERROR", "nan")}
 
 
+# Whether `configure` has run in this process, and the lock `configure_once` holds:
+# the Python API may configure from a sweep's background thread while its caller waits.
+_configured = False
+_configure_lock = threading.Lock()
+
+
+def configure_once() -> None:
+    """`configure()`, unless it has been called in this process already: what the Python
+    API's functions (`lugre_jax.run_sweep`, `lugre_jax.design`) call, so that a notebook
+    need not."""
+    with _configure_lock:
+        if not _configured:
+            configure()
+
+
 def configure(cache_dir_override: str | os.PathLike | None = None, *, cache: bool = True,
               solver_environment: bool = True) -> None:  # fmt: skip
     """Enable float64 and (unless `cache=False`) JAX's persistent compilation cache.
@@ -101,7 +116,9 @@ def configure(cache_dir_override: str | os.PathLike | None = None, *, cache: boo
         os.environ.update(worker_environment())
     import jax
 
+    global _configured
     jax.config.update("jax_enable_x64", True)
+    _configured = True
     env = os.environ.get("LUGRE_JAX_CACHE")
     if env == "off" or not cache:
         return
