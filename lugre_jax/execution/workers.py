@@ -468,6 +468,13 @@ class WorkerPool:
         self.respawned += 1
         return self._spawn()
 
+    def alive(self) -> bool:
+        """Whether the pool is open and every worker of it still runs (a pool kept between
+        sweeps is checked before each: `warm.py`)."""
+        return not self._closed and all(
+            w.process._alive() if isinstance(w.process, _Forked) else w.process.poll() is None
+            for w in self.workers.values())  # fmt: skip
+
     def close(self) -> None:
         if self._closed:
             return

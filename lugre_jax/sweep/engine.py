@@ -172,11 +172,13 @@ def _stuck(store: SweepStore, config: SweepConfig, members: int) -> np.ndarray:
 
 
 def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | None = None,
-                  spec: SessionSpec | None = None, local=None):  # fmt: skip
+                  spec: SessionSpec | None = None, local=None, warm: bool = False):  # fmt: skip
     """In this process (0 workers), local worker processes, or a Dask cluster
     (`tcp://HOST:PORT`, `local:N`) when `scheduler` is given. Workers given `spec` load
     its solve at once. `local`: the workers of `local:N` if started already
-    (`dask_local.start_local`)."""
+    (`dask_local.start_local`). `warm`: the local workers this process keeps between
+    sweeps (`execution.warm`), started if there are none; closing the executor leaves
+    them running."""
     if scheduler is not None:
         from ..execution.dask_local import start_local
 
@@ -191,6 +193,10 @@ def make_executor(workers: int, cache_dir: str | None = None, scheduler: str | N
         return DaskExecutor(scheduler, cache_dir=cache_dir, workers=local, spec=spec)
     if workers == 0:
         return InProcess()
+    if warm:
+        from ..execution import warm as warm_pool
+
+        return warm_pool.pool(workers, cache_dir, spec=spec)
     from ..execution.workers import WorkerPool
 
     return WorkerPool(workers, cache_dir, spec=spec)
@@ -206,6 +212,7 @@ def run_sweep(
     progress: bool = True,
     extend: int = 0,
     finish: Finish | None = None,
+    warm: bool = False,
 ) -> SweepResult:
     """Run every member of `config` into `out_dir` (see `store.py` for the layout): the
     table, its summary and run.json; `finish` (e.g. `studies.sweep_outputs.SweepOutputs`:
@@ -216,6 +223,8 @@ def run_sweep(
     the sweep `out_dir` holds (with `resume`: only one of another config) and start over;
     `extend`: add this many members to the finished sweep of `config` that `out_dir`
     holds (`extend.py`), solving only those. A resume of an extended sweep continues it.
+    `warm` (without `executor`): solve on the worker pool this process keeps between
+    sweeps, and leave it running (`make_executor`; the Python API's `lugre_jax.run_sweep`).
 
     Raises what `preflight.plan` raises, and `StoreError` (DIR in use), before writing anything;
     `SweepInterrupted` on Ctrl-C and `store.WriteFailed` on a failed write, both after saving
@@ -233,7 +242,7 @@ def run_sweep(
     # Started now: the workers import JAX and load the compiled solve while this process
     # generates and checks the members.
     if own_executor:
-        executor = make_executor(config.execution.workers, spec=spec)
+        executor = make_executor(config.execution.workers, spec=spec, warm=warm)
     try:
         checked.check_members()
         store.lock()
