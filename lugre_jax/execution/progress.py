@@ -1,5 +1,6 @@
-"""The sweep's progress bar (tqdm, on stderr), which says what it waits for before the
-first members come back: a solve being compiled, or the workers starting.
+"""The sweep's progress bar (tqdm, on stderr; a widget in a Jupyter notebook), which says
+what it waits for before the first members come back: a solve being compiled, or the
+workers starting.
 
 A process that traces and compiles a solve holds the lock on its export in the cache
 (`compiled.exported`, `cache.lock_file`) for the whole of it, and nobody else does: so
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import sys
 import threading
 from pathlib import Path
 
@@ -38,6 +40,16 @@ def compiling(export_dir: Path | None, tag: str) -> bool:
     return False
 
 
+def _bar_class():
+    """tqdm.auto's bar in a Jupyter kernel (a widget, where ipywidgets is installed), else
+    the plain bar: tqdm.auto imports asyncio, which a terminal's sweep need not wait for."""
+    if "ipykernel" in sys.modules:
+        from tqdm.auto import tqdm
+    else:
+        from tqdm import tqdm
+    return tqdm
+
+
 class Progress:
     """A bar of `total` members, `initial` of them done already; nothing when disabled."""
 
@@ -46,10 +58,8 @@ class Progress:
         self._first = threading.Event()
         if not enabled:
             return
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=total, initial=initial, unit="member", desc=STARTING,
-                        dynamic_ncols=True, smoothing=0)  # fmt: skip
+        self.bar = _bar_class()(total=total, initial=initial, unit="member", desc=STARTING,
+                                dynamic_ncols=True, smoothing=0)  # fmt: skip
         threading.Thread(target=self._watch, name="lugre-jax-progress", daemon=True).start()
 
     def _watch(self) -> None:
