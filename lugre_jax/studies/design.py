@@ -71,7 +71,12 @@ def load_design(path: str | Path, overrides: dict[str, Any] | None = None) -> De
     add to them, checked as the file's are (`config_io.apply_overrides`; the CLI's
     `--set KEY=VALUE`)."""
     path = Path(path)
-    raw = read_toml(path, overrides)
+    return parse_design(read_toml(path, overrides), path)
+
+
+def parse_design(raw: dict[str, Any], path: str | Path = "<config>") -> DesignConfig:
+    """A design config from its tables as read (`raw`; `path` names it in errors)."""
+    path = Path(path)
     design = raw.get("design", {})
     if not isinstance(design, dict):
         raise ConfigError(path, "design", "must be a table")
@@ -340,16 +345,18 @@ def _kind_module(kind: str):
     return importlib.import_module(f"{__package__}.{_KIND_MODULES[kind]}")
 
 
-def run_design(config, out_dir: str | Path, *, overrides: dict[str, Any] | None = None
-               ) -> dict[str, Any]:  # fmt: skip
+def run_design(config, out_dir: str | Path, *, overrides: dict[str, Any] | None = None,
+               raw: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
     """Run a design study; write DIR/design.json and plots; return the summary
     (`PathError` first where `out_dir` cannot be written).
 
     design.json records the config's tables as run (`config`: the file's, with the
-    `overrides` it was loaded with) and their sha256 (`config_sha256`)."""
+    `overrides` it was loaded with; or `raw`, the tables `parse_design` was given) and
+    their sha256 (`config_sha256`)."""
     check_output_dir(out_dir)
     out = Path(out_dir)
-    raw = read_toml(Path(config.path), overrides)  # as it is when the study starts
+    if raw is None:
+        raw = read_toml(Path(config.path), overrides)  # as it is when the study starts
     if config.kind in _KIND_MODULES:
         result = _kind_module(config.kind).run(config, out_dir)
     else:

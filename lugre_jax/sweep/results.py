@@ -96,6 +96,12 @@ def load(sweep_dir: str | Path, columns: list[str] | None = None) -> pd.DataFram
     table = _read_table(results, Path(sweep_dir), columns)
     if "member" in table and not table["member"].is_monotonic_increasing:
         table = table.sort_values("member", kind="stable").reset_index(drop=True)
+    return annotate(table, run)
+
+
+def annotate(table: pd.DataFrame, run: dict) -> pd.DataFrame:
+    """`table` with the `attrs` that `load` gives it: `"config"`, `"run"` (run.json's
+    contents, `run`) and `"units"`."""
     table.attrs.update(config=run["config"], run=run, units=units(table.columns))
     return table
 
