@@ -1,7 +1,8 @@
 """lugre_jax: batch simulation of a hydraulic cylinder with LuGre friction (JAX + diffrax).
 
 float64 is not switched on here: entry points (CLI, tests, benchmarks) call
-`lugre_jax.runtime.configure()`, or set `jax.config.update("jax_enable_x64", True)`.
+`lugre_jax.runtime.configure()`, or set `jax.config.update("jax_enable_x64", True)`; the
+notebook's functions (`run_sweep`, `design`) call it themselves where it was not.
 
 The public names below are imported on first use (PEP 562), so `import lugre_jax` and the
 CLI's start-up import neither JAX nor diffrax until they are needed; this lets the CLI set
@@ -29,11 +30,17 @@ _PUBLIC = {
     "steady_state": "model.steady",
     "load": "sweep.results",
     "open_trajectories": "sweep.results",
+    "run_sweep": "api.sweeps",
+    "Sweep": "api.sweeps",
+    "design": "api.designs",
+    "Design": "api.designs",
+    "close": "execution.warm",
 }
 
 __all__ = [  # noqa: RUF022 - grouped as in _PUBLIC
     "PARAM_NAMES", "ParameterError", "Params", "SimulationResult", "run_member", "simulate",
     "SolverSettings", "Status", "SteadyState", "steady_state", "load", "open_trajectories",
+    "run_sweep", "Sweep", "design", "Design", "close",
 ]  # fmt: skip
 assert sorted(__all__) == sorted(_PUBLIC)
 
@@ -46,6 +53,9 @@ def __dir__():
 
 
 if TYPE_CHECKING:
+    from .api.designs import Design, design
+    from .api.sweeps import Sweep, run_sweep
+    from .execution.warm import close
     from .model.params import PARAM_NAMES, ParameterError, Params
     from .model.steady import SteadyState, steady_state
     from .solver.member import SimulationResult, run_member, simulate

@@ -13,10 +13,11 @@ From the bottom up (a module may import its own layer and those below it):
 - execution: `execution/` (sessions, executors, worker processes, Dask: where segments of
   members are solved; it knows no sweep config and no store)
 - sweep: `sweep/` (it draws nothing: `run_sweep` returns the table and run facts)
-- api: the package's `__init__` (which re-exports the model's and the solver's API, and
-  the readers of a finished sweep)
 - plots: `plots` (figures of tables; the studies draw theirs with it)
 - studies: `studies/`, `experiments/`, `peers/`
+- api: the package's `__init__` (which re-exports the model's and the solver's API, the
+  readers of a finished sweep, and the notebook's front door) and `api/` (`run_sweep`,
+  `design`: a sweep with the CLI's outputs, a design study)
 - front: `cli`, `commands/` (a module per command), `bench/`
 
 `plots` sits below `studies`, not beside the CLI: the report, the design studies and the
@@ -52,9 +53,9 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("config", ("config_io",)),
     ("execution", ("execution",)),
     ("sweep", ("sweep",)),
-    ("api", ("",)),  # "": the package's __init__
     ("plots", ("plots",)),
     ("studies", ("studies", "experiments", "peers")),
+    ("api", ("", "api")),  # "": the package's __init__
     ("front", ("cli", "commands", "bench")),
 )
 
