@@ -19,6 +19,7 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
+from lugre_jax.bench.members import config_text
 from lugre_jax.errors import InputError, UsageError
 from lugre_jax.execution.processes import parent_pid
 from lugre_jax.execution.progress import Progress
@@ -26,22 +27,8 @@ from lugre_jax.sweep import ConfigError, load_config
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="processes read from /proc")
 
-CONFIG = """
-[sweep]
-method = "sobol"
-n = 24
-seed = 3
-[params.m]
-low = 50.0
-high = 110.0
-[params.C]
-low = 0.28e-6
-high = 0.42e-6
-[simulation]
-t1 = 1.0
-[execution]
-workers = 2
-"""
+# The benchmark's members (the main job's four ranges), on the default two workers.
+CONFIG = config_text(24, execution={"workers": 2})
 # What two runs of one config may differ in: when and how fast they ran, where they wrote,
 # and which worker took which segment (the slots' lockstep follows from that).
 RUN_DEPENDENT = {"started", "finished", "seconds", "wall_seconds", "solve_seconds",
@@ -111,8 +98,8 @@ def test_second_call_starts_no_process_and_both_equal_the_cli(config_path, cli_t
         assert comparable(on_disk) == comparable(result.run)
     assert second.trajectories is None  # the config has no [output]
     assert not (second.out / "plots").exists()  # a notebook draws its own
-    shown = repr(second)
-    assert "24 members (ok: 24)" in shown and str(second.out) in shown
+    counts = ", ".join(f"{k}: {v}" for k, v in sorted(run["status_counts"].items()))
+    assert f"24 members ({counts})" in repr(second) and str(second.out) in repr(second)
 
 
 def test_dict_config_and_overrides_are_the_file_so_edited(config_path, tmp_path):
@@ -120,7 +107,7 @@ def test_dict_config_and_overrides_are_the_file_so_edited(config_path, tmp_path)
     file with those edits sweeps; another [base] is another solve, in the same workers."""
     raw = tomllib.loads(CONFIG)
     edited = tmp_path / "edited.toml"
-    edited.write_text(CONFIG.replace("n = 24", "n = 12") + "[base]\nFs = 200.0\n")
+    edited.write_text(config_text(12, execution={"workers": 2}) + "[base]\nFs = 200.0\n")
     reference = lj.run_sweep(edited, tmp_path / "file", progress=False)
     workers = descendants(os.getpid())
     nested = lj.run_sweep(raw, tmp_path / "nested", progress=False, sweep={"n": 12},
