@@ -19,6 +19,7 @@ import pytest
 
 import lugre_jax as lj
 from lugre_jax import cli
+from lugre_jax.api import inputs
 from lugre_jax.bench.members import config_text
 from lugre_jax.errors import InputError, UsageError
 from lugre_jax.execution.processes import parent_pid
@@ -172,6 +173,13 @@ def test_a_bad_config_is_refused_with_nothing_written(config_path, tmp_path, mon
     assert isinstance(caught.value, UsageError) and expected in str(caught.value)
     assert len(str(caught.value).splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
+
+
+def test_nested_overrides_are_dotted_keys():
+    nested = {"sweep": {"n": 5}, "params": {"m": {"low": 1.0, "high": 2.0}}, "base.Fs": 2.0,
+              "spec": {}}  # fmt: skip
+    assert inputs.dotted(nested) == {"sweep.n": 5, "params.m.low": 1.0, "params.m.high": 2.0,
+                                     "base.Fs": 2.0}  # fmt: skip
 
 
 def test_config_of_another_type_is_refused():

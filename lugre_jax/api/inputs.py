@@ -23,10 +23,11 @@ DICT_PATH = "<dict>"
 
 def dotted(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """`overrides` as dotted keys (`config_io.apply_overrides`): `sweep={"n": 512}` is
-    `"sweep.n": 512`, nested dicts merge key by key, dotted keys stay as they are."""
+    `"sweep.n": 512`, nested dicts merge key by key (an empty one changes nothing), dotted
+    keys stay as they are."""
     out: dict[str, Any] = {}
     for key, value in overrides.items():
-        if isinstance(value, Mapping) and value:
+        if isinstance(value, Mapping):
             out.update(dotted(value, f"{prefix}{key}."))
         else:
             out[f"{prefix}{key}"] = value
