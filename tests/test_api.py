@@ -127,6 +127,21 @@ def test_dict_config_and_overrides_are_the_file_so_edited(config_path, tmp_path)
     np.testing.assert_array_equal(plain.table["m"], reference.table["m"])  # the same members
 
 
+def test_trajectories_are_opened_on_access(config_path, tmp_path):
+    sweep = lj.run_sweep(config_path, tmp_path / "saved", progress=False, sweep={"n": 8},
+                         output={"times": {"start": 0.0, "stop": 1.5, "step": 0.05},
+                                 "variables": ["v"], "trajectories": "all"})  # fmt: skip
+    assert "trajectories" not in vars(sweep)  # nothing read until asked
+    saved = sweep.trajectories
+    assert list(saved["member"]) == list(range(8)) and saved.sizes["t"] == 31
+    # At the end of the run (t1 = 1.5 s) a settled member moves at its plateau velocity.
+    settled = sweep.table["settled"].to_numpy(bool)
+    assert settled.any()
+    np.testing.assert_allclose(saved["v"].isel(t=-1).values[settled],
+                               sweep.table["v_plateau"].to_numpy()[settled], rtol=1e-3)  # fmt: skip
+    assert "trajectories: saved, opened on access" in repr(sweep)
+
+
 def test_a_loaded_config_runs_and_refuses_overrides(config_path, tmp_path):
     loaded = load_config(config_path, {"sweep.n": 6})
     assert len(lj.run_sweep(loaded, tmp_path / "loaded", progress=False).table) == 6
