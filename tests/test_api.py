@@ -151,19 +151,21 @@ def test_a_loaded_config_runs_and_refuses_overrides(config_path, tmp_path):
 
 
 def test_a_dead_worker_pool_is_replaced_and_close_ends_it(config_path, cli_table, tmp_path):
+    lj.close()
+    before = descendants(os.getpid())
     first = lj.run_sweep(config_path, tmp_path / "warm", progress=False, sweep={"n": 8})
-    pool = descendants(os.getpid())
-    assert pool
-    zygote = next(pid for pid in pool if parent_pid(pid) == os.getpid())
-    victim = next(pid for pid in pool if pid != zygote)
+    pool = descendants(os.getpid()) - before
+    (zygote,) = {pid for pid in pool if parent_pid(pid) == os.getpid()}
+    victim = min(pool - {zygote})
     os.kill(victim, signal.SIGKILL)
     assert wait_for(lambda: parent_pid(victim) is None)  # dead between two sweeps
     again = lj.run_sweep(config_path, tmp_path / "again", progress=False)
     assert not again.run["executor"]["reused"] and again.run["executor"]["worker_deaths"] == 0
+    assert len(descendants(os.getpid()) - before - pool) == 3  # a new pool, whole
     pd.testing.assert_frame_equal(again.table, cli_table[0])
     assert first.run["executor"]["kept"]
     lj.close()
-    assert wait_for(lambda: not descendants(os.getpid()))  # no child left
+    assert wait_for(lambda: descendants(os.getpid()) <= before)  # no child of it left
     lj.close()  # nothing left to close: a no-op
 
 
