@@ -1,5 +1,6 @@
-"""The exact steady state (a root find, no ODE) and the elasticity of the plateau velocity
-to every parameter."""
+"""The exact steady state (a root find, no ODE), its linear stability at x = 0 (eigenvalues,
+stability margin, judder frequency, damping ratio), and the elasticities of the plateau
+velocity and of the stability to every parameter."""
 
 from __future__ import annotations
 
@@ -48,9 +49,17 @@ def run(args) -> int:
         print(f"z_plateau   - ({args.friction} friction has no bristle state)")
     else:
         print(f"z_plateau   {out['z_plateau']:.9g} m")
-    print("\nelasticity (theta/v)·dv/dtheta, exact (implicit function theorem):")
-    print(f"{'param':<8} {'value':>12} {'unit':<16} {'elasticity':>12}")
+    print(f"\nlinear stability at x = 0: {'stable' if out['stable'] else 'unstable (judder)'}")
+    print("eigenvalues " + ", ".join(f"{re:.6g}{im:+.6g}j" for re, im in out["eigenvalues"]))
+    print(f"stability_margin  {out['stability_margin']:.9g} 1/s")
+    print(f"judder_frequency  {out['judder_frequency']:.9g} Hz")
+    print(f"damping_ratio     {out['damping_ratio']:.9g}")
+    print("\nelasticities (theta/y)·dy/dtheta, exact (implicit function theorem):")
+    stability = out["stability_elasticities"]
+    print(f"{'param':<8} {'value':>12} {'unit':<16} {'v_plateau':>12} "
+          + " ".join(f"{k:>16}" for k in stability))  # fmt: skip
     for name in names:
         print(f"{name:<8} {values[name]:>12.6g} {UNITS[name]:<16} "
-              f"{out['elasticities'][name]:>12.6f}")  # fmt: skip
+              f"{out['elasticities'][name]:>12.6f} "
+              + " ".join(f"{e[name]:>16.6f}" for e in stability.values()))  # fmt: skip
     return 0

@@ -4,6 +4,7 @@ At steady sliding dz/dt = 0, dp2/dt = 0 and dv/dt = 0 give, for v > 0,
     (m0 + m)·g = g(v) + σ2·v + A2·(A2·v/C)²
 (σ0·z = g(v), Q = A2·v, p2 = (A2·v/C)²). It is independent of E, σ0, σ1 and V0, and is
 written here without the regularizations of `cylinder.py`, so it is an independent oracle.
+The plateau's linear stability at x = 0 (oil volume V0) comes with it (`stability.py`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import jax.numpy as jnp
 
 from ..errors import InputError
 from .params import Params
+from .stability import STABILITY_METRICS, plateau_stability
 
 
 class SteadyState(NamedTuple):
@@ -23,6 +25,12 @@ class SteadyState(NamedTuple):
     friction: jax.Array  # friction force g(v) + σ2·v [N]
     z: jax.Array  # bristle deflection g(v)/σ0 [m]; NaN for a model without bristles
     converged: jax.Array  # bool
+    # The plateau's linear stability at x = 0 (`stability.py`), NaN without a plateau.
+    eigenvalues: jax.Array  # (3,) complex, of (v, z, p2), the least damped first
+    stability_margin: jax.Array  # −max Re λ [1/s]
+    judder_frequency: jax.Array  # the least-damped oscillatory mode's frequency [Hz]
+    damping_ratio: jax.Array  # that mode's −Re λ/|λ| [-]
+    stable: jax.Array  # bool: Routh-Hurwitz on the characteristic polynomial
 
 
 def _stribeck_exact(v, p: Params):
@@ -76,12 +84,23 @@ def steady_state(
     v = sol.value * v_max
     converged = (sol.result == optx.RESULTS.successful) & (drive > 0) & (v > 0)
     v = jnp.where(converged, v, jnp.nan)
+    p2, z = (p.A2 * v / p.C) ** 2, bristle_deflection(v, p, friction)
+    # LAPACK is given a finite matrix: a member without a plateau gets NaN below.
+    safe = lambda a, rest: jnp.where(converged, a, rest)  # noqa: E731
+    stability = plateau_stability(p, safe(v, p.vs), safe(z, 0.0), safe(p2, p.p_reg), 0.0,
+                                  friction)  # fmt: skip
+    nan = lambda a: jnp.where(converged, a, jnp.nan)  # noqa: E731
     return SteadyState(
         v=v,
-        p2=(p.A2 * v / p.C) ** 2,
+        p2=p2,
         friction=sliding_friction(v, p, friction),
-        z=bristle_deflection(v, p, friction),
+        z=z,
         converged=converged,
+        eigenvalues=nan(stability.eigenvalues),
+        stability_margin=nan(stability.stability_margin),
+        judder_frequency=nan(stability.judder_frequency),
+        damping_ratio=nan(stability.damping_ratio),
+        stable=converged & stability.stable,
     )
 
 
@@ -96,15 +115,36 @@ def elasticities(params: Params, names, friction: str = "lugre") -> dict[str, ja
     return {name: getattr(grads, name) * getattr(params, name) / v for name in names}
 
 
+# The stability's outputs that have elasticities (`stable` is a flag).
+STABILITY_OUTPUTS = (*STABILITY_METRICS, "damping_ratio")
+
+
+def stability_elasticities(params: Params, names, friction: str = "lugre") -> dict:
+    """{output: {name: (θ/y)·∂y/∂θ}} for each of `STABILITY_OUTPUTS`, by autodiff through
+    the plateau (implicit function theorem) and its eigenvalues (`stability.py`)."""
+
+    def outputs(q):
+        state = steady_state(q, friction=friction)
+        return {k: getattr(state, k) for k in STABILITY_OUTPUTS}
+
+    values, jac = outputs(params), jax.jacrev(outputs)(params)
+    return {k: {n: getattr(jac[k], n) * getattr(params, n) / values[k] for n in names}
+            for k in STABILITY_OUTPUTS}  # fmt: skip
+
+
 def summary(params: Params, names, friction: str = "lugre") -> dict[str, jax.Array]:
     """The plateau, its pressure, friction force and bristle deflection (NaN without
-    bristles), whether there is one, and the elasticities of the plateau velocity to
-    `names`: what `lugre-jax steady` prints, as one function (compiled once per machine:
-    `steady_summary`)."""
+    bristles), whether there is one, the elasticities of the plateau velocity to `names`,
+    and the plateau's stability with its elasticities: what `lugre-jax steady` prints, as
+    one function (compiled once per machine: `steady_summary`)."""
     state = steady_state(params, friction=friction)
+    stability = {k: getattr(state, k) for k in STABILITY_OUTPUTS}
     return {"v_plateau": state.v, "p2_plateau": state.p2, "F_plateau": state.friction,
             "z_plateau": state.z, "converged": state.converged,
-            "elasticities": elasticities(params, names, friction)}  # fmt: skip
+            "elasticities": elasticities(params, names, friction),
+            "eigenvalues_real": state.eigenvalues.real,
+            "eigenvalues_imag": state.eigenvalues.imag, **stability, "stable": state.stable,
+            "stability_elasticities": stability_elasticities(params, names, friction)}  # fmt: skip
 
 
 def steady_summary(values: dict[str, float], names: tuple[str, ...],
@@ -120,7 +160,13 @@ def steady_summary(values: dict[str, float], names: tuple[str, ...],
     fn = exported("steady", lambda: lambda columns: summary(Params(**columns), names, friction),
                   (columns_example(()),), (names, friction))  # fmt: skip
     out = jax.device_get(fn({k: np.asarray(values[k], dtype=np.float64) for k in ALL_NAMES}))
-    result = {k: float(v) for k, v in out.items() if k not in ("converged", "elasticities")}
-    result["converged"] = bool(out["converged"])
+    nested = ("converged", "stable", "elasticities", "stability_elasticities",
+              "eigenvalues_real", "eigenvalues_imag")  # fmt: skip
+    result = {k: float(v) for k, v in out.items() if k not in nested}
+    result["converged"], result["stable"] = bool(out["converged"]), bool(out["stable"])
     result["elasticities"] = {n: float(e) for n, e in out["elasticities"].items()}
+    result["eigenvalues"] = [[float(re), float(im)] for re, im in
+                             zip(out["eigenvalues_real"], out["eigenvalues_imag"], strict=True)]
+    result["stability_elasticities"] = {
+        k: {n: float(e) for n, e in v.items()} for k, v in out["stability_elasticities"].items()}
     return result
