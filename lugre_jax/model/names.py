@@ -39,7 +39,8 @@ UNITS: dict[str, str] = {
 METRIC_UNITS: dict[str, str] = {
     "v_plateau": "m/s", "settled": "-", "v_peak": "m/s", "t_peak": "s", "p2_peak": "Pa",
     "p2_plateau": "Pa", "F_plateau": "N", "x_end": "m", "t_end": "s", "t_settle": "s",
-    "t_gate": "s", "v_gate": "m/s", "overshoot": "-",
+    "t_gate": "s", "v_gate": "m/s", "overshoot": "-", "stability_margin": "1/s",
+    "judder_frequency": "Hz",
 }  # fmt: skip
 TRAJECTORY_UNITS: dict[str, str] = {
     "t": "s", "x": "m", "v": "m/s", "a": "m/s^2", "z": "m", "p2": "Pa", "F": "N", "Q": "m^3/s",
@@ -142,6 +143,8 @@ OUTPUT_DESCRIPTIONS: dict[str, str] = {
     "t_end": "time the run ended", "t_settle": "settling time (2 % band)",
     "t_gate": "travel time between gates", "v_gate": "mean velocity between gates",
     "overshoot": "velocity overshoot, v_peak/v_plateau - 1",
+    "stability_margin": "plateau's stability margin at x = 0, -max Re(eigenvalue)",
+    "judder_frequency": "plateau's least-damped oscillation frequency at x = 0",
 }  # fmt: skip
 
 

@@ -115,6 +115,16 @@ def elasticities(params: Params, names, friction: str = "lugre") -> dict[str, ja
     return {name: getattr(grads, name) * getattr(params, name) / v for name in names}
 
 
+def stability_metrics(params: Params, friction: str = "lugre") -> dict[str, jax.Array]:
+    """{`STABILITY_METRICS`: values} of the plateau of `params` at x = 0, the metrics a
+    sweep's members get from their parameters; `params`' leaves all scalars or all of
+    one shape (N,) (`vmap`-ed here)."""
+    one = lambda q: {k: getattr(steady_state(q, friction=friction), k)  # noqa: E731
+                     for k in STABILITY_METRICS}  # fmt: skip
+    batched = jnp.ndim(params.m) > 0
+    return jax.vmap(one)(params) if batched else one(params)
+
+
 # The stability's outputs that have elasticities (`stable` is a flag).
 STABILITY_OUTPUTS = (*STABILITY_METRICS, "damping_ratio")
 

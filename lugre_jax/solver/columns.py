@@ -7,7 +7,7 @@ from __future__ import annotations
 
 FLOAT_METRICS = (
     "v_plateau", "settled", "v_peak", "t_peak", "p2_peak", "p2_plateau",
-    "F_plateau", "x_end", "t_end", "t_settle",
+    "F_plateau", "x_end", "t_end", "t_settle", "stability_margin", "judder_frequency",
 )  # fmt: skip
 # Metrics that have no derivative: a flag, and the end time (t1 or the end of the stroke).
 NOT_DIFFERENTIABLE = ("settled", "t_end")

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 
 from ..model import cylinder, friction
 from ..model.params import Params
+from ..model.steady import stability_metrics
 from .settings import Numbers, Structure
 from .status import Status
 
@@ -175,8 +176,11 @@ def outputs(
         "x_end": jnp.where(usable, x_end, nan),
         "t_end": t_end,
         "t_settle": jnp.where(plateau, t_settle, nan),
+        # From the parameters alone (the exact plateau's stability at x = 0), whatever
+        # the status: a member that judders and exhausts its steps has its margin too.
+        **stability_metrics(params, model.name),
     }
-    for i, (upper, lower) in enumerate(gate_times):
+    for i, (upper, lower) in enumerate(gate_times):  # in table order: gates last
         travel = lower - upper
         out[f"t_gate{i}"] = jnp.where(usable, travel, nan)
         out[f"v_gate{i}"] = jnp.where(usable, (gates[i, 1] - gates[i, 0]) / travel, nan)
