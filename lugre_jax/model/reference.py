@@ -64,3 +64,16 @@ def solve_reference(
         t_eval=t_eval,
         dense_output=dense_output,
     )
+
+
+def jacobian(params: Params, y, t: float = 0.0, step: float = 1e-3) -> np.ndarray:
+    """d(dv/dt, dz/dt, dp2/dt)/d(v, z, p2) (3 × 3) of the twin at physical y = (x, v, z, p2),
+    by fourth-order central differences: steps of `step` times each state's scale (and
+    of v itself, so a slow plateau keeps its sign), truncation ~step⁴, rounding ~ε/step."""
+    rhs, y = make_rhs(params), np.asarray(y, dtype=float)
+    columns = []
+    for i, scale in zip((1, 2, 3), scales(params)[1:], strict=True):
+        h = step * min(scale, abs(y[i])) if y[i] else step * scale
+        point = lambda k: rhs(t, y + k * h * np.eye(4)[i])[1:]  # noqa: E731, B023
+        columns.append((8 * (point(1) - point(-1)) - (point(2) - point(-2))) / (12 * h))
+    return np.stack(columns, axis=1)
