@@ -20,7 +20,7 @@ from ..errors import InputError
 # `--set` names, the config keys and the result columns.
 PARAM_NAMES: tuple[str, ...] = (
     "m", "m0", "C", "E", "sigma0", "sigma1", "sigma2",
-    "Fs", "Fc", "vs", "n", "A2", "V0", "g",
+    "Fs", "Fc", "vs", "n", "A2", "V0", "g", "t_open",
 )  # fmt: skip
 # Regularization constants (documented in `cylinder.py`): parameters too, so a user can
 # sweep them and tests can show the results do not depend on them.
@@ -30,7 +30,7 @@ ALL_NAMES: tuple[str, ...] = PARAM_NAMES + REGULARIZATION_NAMES
 UNITS: dict[str, str] = {
     "m": "kg", "m0": "kg", "C": "m^3/(s*Pa^0.5)", "E": "Pa", "sigma0": "N/m",
     "sigma1": "N*s/m", "sigma2": "N*s/m", "Fs": "N", "Fc": "N", "vs": "m/s", "n": "-",
-    "A2": "m^2", "V0": "m^3", "g": "m/s^2", "v_reg": "m/s", "p_reg": "Pa",
+    "A2": "m^2", "V0": "m^3", "g": "m/s^2", "t_open": "s", "v_reg": "m/s", "p_reg": "Pa",
 }  # fmt: skip
 
 # The units of every other column a run produces, SI as the tables and JSON hold them
@@ -127,6 +127,7 @@ DESCRIPTIONS: dict[str, str] = {
     "A2": "rod-chamber annulus area",
     "V0": "initial rod-chamber oil volume",
     "g": "gravitational acceleration",
+    "t_open": "valve opening time: C ramps from 0 over it (C1 smoothstep; 0: at once)",
     "v_reg": "velocity regularization: |v| ~ sqrt(v^2 + v_reg^2)",
     "p_reg": "pressure regularization: sqrt(p) ~ p/(p^2 + p_reg^2)^(1/4)",
 }
@@ -169,7 +170,7 @@ def long_name(column: str) -> str:
 DEFAULTS: dict[str, float] = {
     "m": 82.0, "m0": 3.0, "C": 0.337e-6, "E": 1e8, "sigma0": 5e6, "sigma1": 0.1,
     "sigma2": 30.0, "Fs": 180.0, "Fc": 56.0, "vs": 0.0125, "n": 0.05, "A2": 31.416e-4,
-    "V0": 628.32e-6, "g": 9.81, "v_reg": 1e-6, "p_reg": 10.0,
+    "V0": 628.32e-6, "g": 9.81, "t_open": 0.0, "v_reg": 1e-6, "p_reg": 10.0,
 }  # fmt: skip
 
 
@@ -232,7 +233,7 @@ SIGNS: dict[str, str] = {
     "m": "positive", "m0": "non-negative", "C": "positive", "E": "positive",
     "sigma0": "positive", "sigma1": "non-negative", "sigma2": "non-negative",
     "Fc": "positive", "vs": "positive", "n": "positive", "A2": "positive", "V0": "positive",
-    "g": "positive", "v_reg": "positive", "p_reg": "positive",
+    "g": "positive", "t_open": "non-negative", "v_reg": "positive", "p_reg": "positive",
 }  # fmt: skip
 
 
@@ -247,7 +248,7 @@ def _sign_rule(name: str):
 _RULES: tuple[tuple[str, Any, str], ...] = (
     *(_sign_rule(name) for name in ("m", "m0", "C", "E", "sigma0", "sigma1", "sigma2", "Fc")),
     ("Fc", lambda p: p.Fc <= p.Fs, "must not exceed Fs"),
-    *(_sign_rule(name) for name in ("vs", "n", "A2", "V0", "g", "v_reg", "p_reg")),
+    *(_sign_rule(name) for name in ("vs", "n", "A2", "V0", "g", "t_open", "v_reg", "p_reg")),
 )
 
 

@@ -56,6 +56,7 @@ class Params(eqx.Module):
     A2: Any = DEFAULTS["A2"]
     V0: Any = DEFAULTS["V0"]
     g: Any = DEFAULTS["g"]
+    t_open: Any = DEFAULTS["t_open"]
     v_reg: Any = DEFAULTS["v_reg"]
     p_reg: Any = DEFAULTS["p_reg"]
 

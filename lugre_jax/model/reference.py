@@ -24,6 +24,12 @@ def make_rhs(params: Params):
     mass = P["m0"] + P["m"]
     drive = P["g"]
 
+    def opening(t):  # the C¹ smoothstep of `cylinder.valve_opening`, written again
+        if P["t_open"] <= 0:
+            return 1.0
+        s = min(max(t / P["t_open"], 0.0), 1.0)
+        return s * s * (3.0 - 2.0 * s)
+
     def rhs(t, y):
         x, v, z, p2 = y
         speed = math.sqrt(v * v + P["v_reg"] ** 2)
@@ -31,7 +37,7 @@ def make_rhs(params: Params):
         dz = v - P["sigma0"] * speed * z / g_v
         force = P["sigma0"] * z + P["sigma1"] * dz + P["sigma2"] * v
         dv = drive - (force + p2 * P["A2"]) / mass
-        q = P["C"] * p2 / (p2 * p2 + P["p_reg"] ** 2) ** 0.25
+        q = P["C"] * opening(t) * p2 / (p2 * p2 + P["p_reg"] ** 2) ** 0.25
         dp2 = P["E"] / (P["V0"] - P["A2"] * x) * (P["A2"] * v - q)
         return np.array([v, dv, dz, dp2])
 

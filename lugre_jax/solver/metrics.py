@@ -192,7 +192,7 @@ def outputs(
 
 def _rates_at(raw: RawSolution, params, model, index):
     y = tuple(c[index] for c in raw.step_ys)
-    return cylinder.rates(y, params, model)
+    return cylinder.rates(y, params, model, raw.step_ts[index])
 
 
 def _peak(raw: RawSolution, params, model, component: int):
@@ -242,12 +242,13 @@ def compute(
 
 def trajectory(raw: RawSolution, params: Params, structure: Structure) -> dict[str, jax.Array]:
     """The sampled trajectory with derived signals: t, x, v, a, z, p2, F, Q."""
-    return {"t": raw.ts, **signals(raw.ys, params, friction.get(structure.friction))}
+    return {"t": raw.ts, **signals(raw.ys, params, friction.get(structure.friction), raw.ts)}
 
 
-def signals(ys, params: Params, model) -> dict[str, jax.Array]:
-    """x, v, a, z, p2, F, Q of the states `ys` = (x, v, z, p2) (arrays of one shape)."""
+def signals(ys, params: Params, model, ts) -> dict[str, jax.Array]:
+    """x, v, a, z, p2, F, Q of the states `ys` = (x, v, z, p2) at times `ts` (arrays of
+    one shape, or `ts` broadcasting to it)."""
     x, v, z, p2 = ys
-    _, dv, _, _ = cylinder.rates(ys, params, model)
+    _, dv, _, _ = cylinder.rates(ys, params, model, ts)
     return {"x": x, "v": v, "a": dv, "z": z, "p2": p2, "F": model.force(v, z, params),
-            "Q": cylinder.flow(p2, params)}  # fmt: skip
+            "Q": cylinder.flow(p2, params, ts)}  # fmt: skip

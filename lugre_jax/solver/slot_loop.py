@@ -412,7 +412,7 @@ def finalize_lanes(loop: Loop, slots: Slots, index, delta, numbers: Numbers):
 
     def peak(tag, c):
         top, before, after = (tr[tracks[tag + part]] for part in ("_top", "_before", "_after"))
-        rate = lambda q: cylinder.rates(tuple(q[1:]), p, model)[c - 1]  # noqa: E731
+        rate = lambda q: cylinder.rates(tuple(q[1:]), p, model, q[0])[c - 1]  # noqa: E731
         use_after = metrics_mod.peak_interval(rate(top), top[0] > 0)
         lo = jnp.where(use_after, top, before)
         hi = jnp.where(use_after, after, top)
@@ -454,7 +454,7 @@ def trajectory_lanes(loop: Loop, slots: Slots, index, delta, times):
     grid = jnp.where(at_rest[:, None], 0.0, jnp.where(reached[:, None], grid, jnp.nan))
     ys = tuple(jnp.moveaxis(grid, 0, -1))  # each (G, lanes)
     lane_p = jax.tree.map(lambda a: a[None], p)  # broadcast along the grid
-    signals = metrics_mod.signals(ys, lane_p, loop.model)
+    signals = metrics_mod.signals(ys, lane_p, loop.model, times[:, None])
     return jnp.stack([signals[name] for name in saveat.variables])
 
 

@@ -13,7 +13,7 @@ members over to the next call; `drain=True` runs them to their ends. On the same
 the metrics equal `diffeqsolve`'s bit for bit where XLA vectorizes both alike (tested).
 
 The state of a slot (`Slots`), rows × W:
-- `params` (16), `clock` (t_prev, t_next and the controller's two error norms: no
+- `params` (17), `clock` (t_prev, t_next and the controller's two error norms: no
   derivatives, as diffrax stops them), `state` (the scaled y and the solver's own state);
 - what the metrics need, updated on each accepted point: `last` (the point (t, x, v, z,
   p2)), `tracks` (the running maxima of v and p2 with the points around them, for their
@@ -110,7 +110,7 @@ def flag_rows(n_gates: int) -> RowBlocks:
 class Slots(NamedTuple):
     """The loop state (see the module docstring); the last axis (W) is the slots'."""
 
-    params: jax.Array  # (16, W) float64, in the order of `ALL_NAMES`
+    params: jax.Array  # (17, W) float64, in the order of `ALL_NAMES`
     clock: jax.Array  # (4, W) float64
     state: jax.Array  # (4 + S, W) float64
     last: jax.Array  # (5, W) float64
@@ -129,7 +129,7 @@ class Slots(NamedTuple):
 class Queue(NamedTuple):
     """Members waiting for a slot: their parameters and ids (a fixed-size segment)."""
 
-    params: jax.Array  # (16, Q) float64
+    params: jax.Array  # (17, Q) float64
     member: jax.Array  # (Q,) int64
     length: jax.Array  # () int64: how many of the Q are real
 
