@@ -123,7 +123,10 @@ def _metric_panels(flat, table, metric: str, varied, log_names=()) -> int:
         if name in log_names:
             _log_x(ax)
     ax = flat[len(varied)]
-    ax.hist(values[valid] * factor, bins=60)
+    shown_values = values[valid] * factor
+    # Values equal but for rounding (v_plateau across t_open) leave 60 bins no width.
+    spread = len(shown_values) and np.ptp(shown_values) > 1e-9 * np.abs(shown_values).max()
+    ax.hist(shown_values, bins=60 if spread else 1)
     ax.set_xlabel(label(metric))
     ax.set_ylabel("members")
     return len(varied) + 1
