@@ -37,8 +37,8 @@ def test_margin_and_frequency_match_the_numpy_twin(C, stable, plateau_oracle):
     # margin is the small real part of a pair of ~134 rad/s.
     assert float(s.stability_margin) == pytest.approx(margin, rel=1e-6)
     assert float(s.judder_frequency) == pytest.approx(frequency, rel=1e-6)
-    assert np.sort_complex(np.asarray(s.eigenvalues)) == pytest.approx(
-        np.sort_complex(eig), rel=1e-6)
+    by_imag = lambda e: e[np.argsort(e.imag)]  # noqa: E731 - a pair's real parts tie
+    assert by_imag(np.asarray(s.eigenvalues)) == pytest.approx(by_imag(eig), rel=1e-6)
     assert bool(s.stable) is stable
     assert (float(s.stability_margin) > 0) is stable
     zeta = float(s.damping_ratio)

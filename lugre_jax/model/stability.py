@@ -7,10 +7,10 @@ Its characteristic polynomial s³ + a2·s² + a1·s + a0 gives:
 
 - `stable` by Routh-Hurwitz, a2 > 0, a0 > 0 and a2·a1 > a0, smooth in the parameters and
   defined where eigenvalues coincide (where they are not differentiable);
-- the eigenvalues, by LAPACK (`eigvals`, not differentiated) polished by one Newton step
-  on the polynomial: the step carries the derivative of a simple root, −(∂p/∂θ)/p'(λ)
-  (the implicit function theorem, as `steady.py` does for the plateau), and halves the
-  root's error;
+- the eigenvalues, its roots by Cardano's closed form (pure JAX: an exported solve
+  needs no LAPACK), polished by Newton steps on the polynomial, of which only the last is
+  differentiated: from a root it carries the derivative of a simple root, −(∂p/∂θ)/p'(λ)
+  (the implicit function theorem, as `steady.py` does for the plateau);
 - `stability_margin` = −max Re λ [1/s], `judder_frequency` = |Im λ|/2π [Hz] of the
   oscillatory pair with the largest real part, and its `damping_ratio` −Re λ/|λ|. Without
   an oscillatory pair the frequency is 0 and the damping ratio NaN.
@@ -28,7 +28,7 @@ import jax.numpy as jnp
 from . import cylinder, friction
 from .params import Params
 
-# Eigenvalues with |Im λ| below this fraction of |λ| are real ones (LAPACK leaves ~1e-16).
+# Eigenvalues with |Im λ| below this fraction of |λ| are real ones (rounding leaves ~1e-16).
 _REAL = 1e-12
 
 
@@ -63,19 +63,41 @@ def routh_hurwitz(a2, a1, a0) -> jax.Array:
     return (a2 > 0) & (a0 > 0) & (a2 * a1 > a0)
 
 
-def _polished(J, a2, a1, a0) -> jax.Array:
-    """The eigenvalues, one Newton step on the polynomial from LAPACK's."""
-    start = jax.lax.stop_gradient(jnp.linalg.eigvals(J))
-    value = ((start + a2) * start + a1) * start + a0
-    slope = (3 * start + 2 * a2) * start + a1
-    return start - value / slope
+def cubic_roots(a2, a1, a0) -> jax.Array:
+    """The three roots of s³ + a2·s² + a1·s + a0 (complex), by Cardano's formula."""
+    a2, a1, a0 = (jnp.asarray(a, dtype=complex) for a in (a2, a1, a0))
+    shift = a2 / 3
+    p = a1 - a2 * shift  # t³ + p·t + q = 0 for s = t − a2/3
+    q = (2 * shift * shift - a1) * shift + a0
+    root = jnp.sqrt((q / 2) ** 2 + (p / 3) ** 3)
+    # The sign that adds magnitudes: no cancellation in w.
+    root = jnp.where(jnp.real(jnp.conj(q) * root) >= 0, root, -root)
+    w = -q / 2 - root
+    u = jnp.where(w == 0, 0.0, jnp.exp(jnp.log(jnp.where(w == 0, 1.0, w)) / 3))
+    v = jnp.where(u == 0, 0.0, -p / (3 * jnp.where(u == 0, 1.0, u)))
+    omega = jnp.exp(2j * jnp.pi / 3 * jnp.arange(3))
+    return omega * u + v / omega - shift
+
+
+def _newton(roots, a2, a1, a0):
+    value = ((roots + a2) * roots + a1) * roots + a0
+    slope = (3 * roots + 2 * a2) * roots + a1
+    return roots - value / slope
+
+
+def _polished(a2, a1, a0) -> jax.Array:
+    """The eigenvalues: Cardano's, polished by a Newton step on the polynomial, then one
+    more that alone is differentiated (from a root, it is the implicit function theorem)."""
+    start = jax.lax.stop_gradient(cubic_roots(a2, a1, a0))
+    start = jax.lax.stop_gradient(_newton(start, a2, a1, a0))
+    return _newton(start, a2, a1, a0)
 
 
 def of_jacobian(J: jax.Array) -> Stability:
     """The stability of a plateau whose Jacobian of (v, z, p2) is `J`."""
     a2, a1, a0 = characteristic(J)
-    roots = _polished(J, a2, a1, a0)
-    # The least damped first; of a conjugate pair the one with Im λ ≥ 0.
+    roots = _polished(a2, a1, a0)
+    # The least damped first (a conjugate pair in either order: their real parts tie).
     order = jnp.lexsort((-roots.imag, -roots.real))
     roots = roots[jax.lax.stop_gradient(order)]
     oscillatory = jnp.abs(roots.imag) > _REAL * jnp.abs(roots)

@@ -85,7 +85,7 @@ def steady_state(
     converged = (sol.result == optx.RESULTS.successful) & (drive > 0) & (v > 0)
     v = jnp.where(converged, v, jnp.nan)
     p2, z = (p.A2 * v / p.C) ** 2, bristle_deflection(v, p, friction)
-    # LAPACK is given a finite matrix: a member without a plateau gets NaN below.
+    # Finite stand-ins where there is no plateau (NaN below): no NaN reaches a gradient.
     safe = lambda a, rest: jnp.where(converged, a, rest)  # noqa: E731
     stability = plateau_stability(p, safe(v, p.vs), safe(z, 0.0), safe(p2, p.p_reg), 0.0,
                                   friction)  # fmt: skip
