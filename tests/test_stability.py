@@ -113,3 +113,39 @@ def test_steady_json_reports_the_stability(capsys):
     assert set(out["stability_elasticities"]) == {"stability_margin", "judder_frequency",
                                                   "damping_ratio"}
     assert set(out["stability_elasticities"]["stability_margin"]) == set(PARAM_NAMES)
+
+
+STABILITY_SWEEP = """
+[sweep]
+method = "grid"
+[params.C]
+values = [3.4e-7, 3e-8, 1e-8]
+[base]
+m = 80.0
+[simulation]
+t1 = 0.05
+[execution]
+workers = 0
+[sensitivity]
+metrics = ["stability_margin", "v_peak"]
+wrt = ["C", "E", "m"]
+"""
+
+
+def test_a_sweep_reports_the_margin_and_its_elasticities(tmp_path):
+    from lugre_jax.execution.executors import InProcess
+    from lugre_jax.sweep import load_config, run_sweep
+
+    path = tmp_path / "s.toml"
+    path.write_text(STABILITY_SWEEP)
+    table = run_sweep(load_config(path), tmp_path / "out", executor=InProcess(),
+                      progress=False).table  # fmt: skip
+    for _, row in table.iterrows():
+        p = lj.Params(C=row["C"], m=80.0)
+        s = steady_state(p)
+        assert row["stability_margin"] == pytest.approx(float(s.stability_margin), rel=1e-12)
+        assert row["judder_frequency"] == pytest.approx(float(s.judder_frequency), rel=1e-12)
+        e = stability_elasticities(jax.tree.map(jnp.asarray, p), ("C", "E", "m"))
+        for name in ("C", "E", "m"):
+            assert row[f"e_stability_margin_{name}"] == pytest.approx(
+                float(e["stability_margin"][name]), rel=1e-9)

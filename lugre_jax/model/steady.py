@@ -121,8 +121,10 @@ def stability_metrics(params: Params, friction: str = "lugre") -> dict[str, jax.
     one shape (N,) (`vmap`-ed here)."""
     one = lambda q: {k: getattr(steady_state(q, friction=friction), k)  # noqa: E731
                      for k in STABILITY_METRICS}  # fmt: skip
-    batched = jnp.ndim(params.m) > 0
-    return jax.vmap(one)(params) if batched else one(params)
+    out = jax.vmap(one)(params) if jnp.ndim(params.m) > 0 else one(params)
+    # In `STABILITY_METRICS`' order (a pytree's dict comes back sorted): the slot loop
+    # stacks a member's metrics in the order they come.
+    return {k: out[k] for k in STABILITY_METRICS}
 
 
 # The stability's outputs that have elasticities (`stable` is a flag).

@@ -154,12 +154,14 @@ def plateau_reached(status, t_settle, t_end):
 
 def outputs(
     status, t_end, y_end, params: Params, model, *, is_settled, v_peak, t_peak, p2_peak,
-    t_settle, gate_times, gates,
+    t_settle, gate_times, gates, stability_params: Params | None = None,
 ) -> dict[str, jax.Array]:
     """The metrics table row of one member from its reduced quantities; NaN where the
     status makes a metric meaningless (docs/model.md): a member that ended early keeps
     every value valid up to its end (peaks, the gates it passed, and the plateau where it
-    had settled, `plateau_reached`)."""
+    had settled, `plateau_reached`). `stability_params`: the parameters the stability
+    metrics are computed from (default `params`), for a caller that keeps the tangents
+    of `params` out of them where their derivatives are not asked."""
     x_end, v_end, z_end, p2_end = y_end
     ok = status == Status.OK
     usable = ok | (status == Status.END_OF_STROKE)  # the trajectory itself is valid
@@ -178,7 +180,8 @@ def outputs(
         "t_settle": jnp.where(plateau, t_settle, nan),
         # From the parameters alone (the exact plateau's stability at x = 0), whatever
         # the status: a member that judders and exhausts its steps has its margin too.
-        **stability_metrics(params, model.name),
+        **stability_metrics(params if stability_params is None else stability_params,
+                            model.name),  # fmt: skip
     }
     for i, (upper, lower) in enumerate(gate_times):  # in table order: gates last
         travel = lower - upper

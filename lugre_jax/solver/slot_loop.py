@@ -21,6 +21,7 @@ import numpy as np
 
 from ..model import cylinder, friction
 from ..model.params import ALL_NAMES, Params
+from ..model.stability import STABILITY_METRICS
 from . import metrics as metrics_mod
 from . import saveat as saveat_mod
 from . import step as step_mod
@@ -403,6 +404,11 @@ def finalize_lanes(loop: Loop, slots: Slots, index, delta, numbers: Numbers):
     tracks, flags, model = loop.tracks, loop.flags, loop.model
     take = lambda m: m[:, index]  # noqa: E731
     p = _params(take(slots.params), delta)
+    # The finished values all carry tangents: without `delta`, the stability's root find
+    # and roots get none where their derivatives are not asked (docs/performance.md).
+    wanted = () if loop.layout.sensitivity is None else loop.layout.sensitivity[0]
+    asked = any(m in STABILITY_METRICS for m in wanted)
+    stability_params = p if asked else _params(take(slots.params))
     last, tr, fl, counts = (take(m) for m in (slots.last, slots.tracks, slots.flags,
                                                slots.counts))  # fmt: skip
     status = fl[flags["status"]][0].astype(jnp.int32)
@@ -433,7 +439,7 @@ def finalize_lanes(loop: Loop, slots: Slots, index, delta, numbers: Numbers):
             history_t, history_v, counts[ACCEPTED], t_end, v_end),
         gate_times=[(crossings[2 * i], crossings[2 * i + 1])
                     for i in range(loop.structure.n_gates)],
-        gates=numbers.gates,
+        gates=numbers.gates, stability_params=stability_params,
     )  # fmt: skip
     out["status"] = status
     out["num_steps"] = counts[STEPS]
