@@ -17,6 +17,7 @@ import jax.numpy as jnp
 
 from ..model import cylinder, friction
 from ..model.params import Params
+from ..model.steady import stability_metrics
 from .settings import Numbers, Structure
 from .status import Status
 
@@ -153,12 +154,14 @@ def plateau_reached(status, t_settle, t_end):
 
 def outputs(
     status, t_end, y_end, params: Params, model, *, is_settled, v_peak, t_peak, p2_peak,
-    t_settle, gate_times, gates,
+    t_settle, gate_times, gates, stability_params: Params | None = None,
 ) -> dict[str, jax.Array]:
     """The metrics table row of one member from its reduced quantities; NaN where the
     status makes a metric meaningless (docs/model.md): a member that ended early keeps
     every value valid up to its end (peaks, the gates it passed, and the plateau where it
-    had settled, `plateau_reached`)."""
+    had settled, `plateau_reached`). `stability_params`: the parameters the stability
+    metrics are computed from (default `params`), for a caller that keeps the tangents
+    of `params` out of them where their derivatives are not asked."""
     x_end, v_end, z_end, p2_end = y_end
     ok = status == Status.OK
     usable = ok | (status == Status.END_OF_STROKE)  # the trajectory itself is valid
@@ -175,8 +178,12 @@ def outputs(
         "x_end": jnp.where(usable, x_end, nan),
         "t_end": t_end,
         "t_settle": jnp.where(plateau, t_settle, nan),
+        # From the parameters alone (the exact plateau's stability at x = 0), whatever
+        # the status: a member that judders and exhausts its steps has its margin too.
+        **stability_metrics(params if stability_params is None else stability_params,
+                            model.name),  # fmt: skip
     }
-    for i, (upper, lower) in enumerate(gate_times):
+    for i, (upper, lower) in enumerate(gate_times):  # in table order: gates last
         travel = lower - upper
         out[f"t_gate{i}"] = jnp.where(usable, travel, nan)
         out[f"v_gate{i}"] = jnp.where(usable, (gates[i, 1] - gates[i, 0]) / travel, nan)
@@ -188,7 +195,7 @@ def outputs(
 
 def _rates_at(raw: RawSolution, params, model, index):
     y = tuple(c[index] for c in raw.step_ys)
-    return cylinder.rates(y, params, model)
+    return cylinder.rates(y, params, model, raw.step_ts[index])
 
 
 def _peak(raw: RawSolution, params, model, component: int):
@@ -238,12 +245,13 @@ def compute(
 
 def trajectory(raw: RawSolution, params: Params, structure: Structure) -> dict[str, jax.Array]:
     """The sampled trajectory with derived signals: t, x, v, a, z, p2, F, Q."""
-    return {"t": raw.ts, **signals(raw.ys, params, friction.get(structure.friction))}
+    return {"t": raw.ts, **signals(raw.ys, params, friction.get(structure.friction), raw.ts)}
 
 
-def signals(ys, params: Params, model) -> dict[str, jax.Array]:
-    """x, v, a, z, p2, F, Q of the states `ys` = (x, v, z, p2) (arrays of one shape)."""
+def signals(ys, params: Params, model, ts) -> dict[str, jax.Array]:
+    """x, v, a, z, p2, F, Q of the states `ys` = (x, v, z, p2) at times `ts` (arrays of
+    one shape, or `ts` broadcasting to it)."""
     x, v, z, p2 = ys
-    _, dv, _, _ = cylinder.rates(ys, params, model)
+    _, dv, _, _ = cylinder.rates(ys, params, model, ts)
     return {"x": x, "v": v, "a": dv, "z": z, "p2": p2, "F": model.force(v, z, params),
-            "Q": cylinder.flow(p2, params)}  # fmt: skip
+            "Q": cylinder.flow(p2, params, ts)}  # fmt: skip

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..model import cylinder, friction
 from ..model.params import ALL_NAMES, Params
+from ..model.stability import STABILITY_METRICS
 from . import metrics as metrics_mod
 from . import saveat as saveat_mod
 from . import step as step_mod
@@ -403,6 +404,11 @@ def finalize_lanes(loop: Loop, slots: Slots, index, delta, numbers: Numbers):
     tracks, flags, model = loop.tracks, loop.flags, loop.model
     take = lambda m: m[:, index]  # noqa: E731
     p = _params(take(slots.params), delta)
+    # The finished values all carry tangents: without `delta`, the stability's root find
+    # and roots get none where their derivatives are not asked (docs/performance.md).
+    wanted = () if loop.layout.sensitivity is None else loop.layout.sensitivity[0]
+    asked = any(m in STABILITY_METRICS for m in wanted)
+    stability_params = p if asked else _params(take(slots.params))
     last, tr, fl, counts = (take(m) for m in (slots.last, slots.tracks, slots.flags,
                                                slots.counts))  # fmt: skip
     status = fl[flags["status"]][0].astype(jnp.int32)
@@ -412,7 +418,7 @@ def finalize_lanes(loop: Loop, slots: Slots, index, delta, numbers: Numbers):
 
     def peak(tag, c):
         top, before, after = (tr[tracks[tag + part]] for part in ("_top", "_before", "_after"))
-        rate = lambda q: cylinder.rates(tuple(q[1:]), p, model)[c - 1]  # noqa: E731
+        rate = lambda q: cylinder.rates(tuple(q[1:]), p, model, q[0])[c - 1]  # noqa: E731
         use_after = metrics_mod.peak_interval(rate(top), top[0] > 0)
         lo = jnp.where(use_after, top, before)
         hi = jnp.where(use_after, after, top)
@@ -433,7 +439,7 @@ def finalize_lanes(loop: Loop, slots: Slots, index, delta, numbers: Numbers):
             history_t, history_v, counts[ACCEPTED], t_end, v_end),
         gate_times=[(crossings[2 * i], crossings[2 * i + 1])
                     for i in range(loop.structure.n_gates)],
-        gates=numbers.gates,
+        gates=numbers.gates, stability_params=stability_params,
     )  # fmt: skip
     out["status"] = status
     out["num_steps"] = counts[STEPS]
@@ -454,7 +460,7 @@ def trajectory_lanes(loop: Loop, slots: Slots, index, delta, times):
     grid = jnp.where(at_rest[:, None], 0.0, jnp.where(reached[:, None], grid, jnp.nan))
     ys = tuple(jnp.moveaxis(grid, 0, -1))  # each (G, lanes)
     lane_p = jax.tree.map(lambda a: a[None], p)  # broadcast along the grid
-    signals = metrics_mod.signals(ys, lane_p, loop.model)
+    signals = metrics_mod.signals(ys, lane_p, loop.model, times[:, None])
     return jnp.stack([signals[name] for name in saveat.variables])
 
 
