@@ -20,6 +20,7 @@ import pandas as pd
 from ..errors import UsageError
 from ..model.names import is_metric, long_name, unit
 from ..paths import check_output_file
+from ..solver.status import labels as status_labels
 from .store import GLOBAL_SENSITIVITY, SweepStore, damaged, read_checked, read_json
 from .trajectories import DIRECTORY, MEMBERS_KEY, TIMES_KEY, Output
 
@@ -328,6 +329,8 @@ def _member_coords(root: Path, ids: np.ndarray) -> dict:
     rows = np.asarray([order[m] for m in ids.tolist()])
     out = {}
     for name in wanted[1:]:
-        values = table[name].to_numpy(zero_copy_only=False)
-        out[name] = ("member", values[rows])
+        values = table[name].to_numpy(zero_copy_only=False)[rows]
+        if name == "status" and np.issubdtype(values.dtype, np.integer):
+            values = status_labels(values)  # the parts hold the codes, the table the labels
+        out[name] = ("member", values)
     return out
