@@ -123,9 +123,9 @@ for friction in ("lugre", "coulomb", "stribeck", "dahl"):
 
 
 def test_two_processes_adding_entries_stay_within_the_bound(root, tmp_path):
-    # Each process adds four solves (an export, its executable, XLA's entry: ~280 kB each);
-    # the bound holds about two.
-    limit = 700_000
+    # Each process adds four solves (an export, its executable, XLA's entry: 0.35-5.3 MB
+    # each, those with the plateau's stability the largest); the bound holds about three.
+    limit = 12_000_000
     env = dict(os.environ, LUGRE_JAX_CACHE=str(root), **{cache.MAX_VARIABLE: str(limit)})
     procs = [subprocess.Popen([sys.executable, "-c", _STEADY, *extra], env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
